@@ -1,0 +1,69 @@
+"""Random scenarios, valid by construction.
+
+Layout (x is the flight direction): UAVs start in a band near x = 0 (the base), targets lie in a
+band near x = arena_size, and the cylinders stand in the band between them. The bands do not
+overlap for the default ranges (start x <= 30 < 55 - 18 <= obstacle edge, obstacle edge
+<= 145 + 18 < 170 <= target x), so no start or target is ever inside an obstacle; `validate`
+checks this for other ranges.
+
+Starts and targets sit in N lanes across y, one per UAV, each jittered inside its lane, so two
+starts are at least `lane_width - 2 * jitter` apart.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jaxuav.env.types import EnvParams, EnvState
+
+
+def _lanes(u: jax.Array, params: EnvParams) -> jax.Array:
+    """(num,) y coordinates from uniforms u (num,): one jittered point per lane across y."""
+    num = u.shape[0]
+    width = params.arena_size - 2.0 * params.lane_margin
+    lane = width / num
+    centres = params.lane_margin + lane * (jnp.arange(num) + 0.5)
+    return centres + (u - 0.5) * 0.6 * lane
+
+
+def _scale(u: jax.Array, bounds: tuple) -> jax.Array:
+    return bounds[0] + u * (bounds[1] - bounds[0])
+
+
+def generate(key: jax.Array, params: EnvParams, num_uavs: int, num_obstacles: int,
+             grid_size: int) -> EnvState:
+    """A fresh episode: starts, one target per UAV, cylinders; nothing covered yet."""
+    n, m = num_uavs, num_obstacles
+    # One draw for the whole layout: on CPU each separate PRNG call costs a small loop of
+    # its own, and a reset runs on every step under auto-reset.
+    u = jax.random.uniform(key, (6 * n + 4 * m,))
+    un, um = u[:6 * n].reshape(6, n), u[6 * n:].reshape(4, m)
+    start = jnp.stack([_scale(un[0], params.start_x), _lanes(un[1], params),
+                       _scale(un[2], params.start_z)], axis=-1)
+    target = jnp.stack([_scale(un[3], params.target_x), _lanes(un[4], params),
+                        _scale(un[5], params.target_z)], axis=-1)
+    obstacles = jnp.stack([
+        _scale(um[0], params.obstacle_x),
+        _scale(um[1], (params.lane_margin, params.arena_size - params.lane_margin)),
+        _scale(um[2], params.obstacle_radius),
+        _scale(um[3], params.obstacle_height),
+    ], axis=-1)
+    return EnvState(
+        pos=start,
+        vel=jnp.zeros((n, 3)),
+        target=target,
+        start=start,
+        arrived=jnp.zeros((n,), bool),
+        crashed=jnp.zeros((n,), bool),
+        obstacles=obstacles,
+        covered=jnp.zeros((grid_size, grid_size), bool),
+        t=jnp.zeros((), jnp.int32),
+    )
+
+
+def inside_obstacle(points: jax.Array, obstacles: jax.Array, margin: float) -> jax.Array:
+    """(P,) bool: point (P, 3) lies inside some cylinder (M, 4) grown by `margin` metres."""
+    d = jnp.linalg.norm(points[:, None, :2] - obstacles[None, :, :2], axis=-1)
+    inside = (d < obstacles[None, :, 2] + margin) & (points[:, None, 2] < obstacles[None, :, 3])
+    return jnp.any(inside, axis=-1)

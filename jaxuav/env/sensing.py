@@ -1,0 +1,105 @@
+"""Partial observability: what each UAV sees, and the centralised critic's global state."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jaxuav.env import coverage
+from jaxuav.env.types import EnvParams, EnvState
+
+SELF_SIZE = 3 + 3 + 7 + 1  # position, velocity, target (vector, direction, distance), time left
+NEIGHBOUR_SIZE = 7  # relative position, relative velocity, visible
+OBSTACLE_SIZE = 6  # vector to surface (x, y), surface distance, height above UAV, radius, visible
+
+
+def obs_size(num_neighbours: int, num_obstacles_observed: int, patch_half: int) -> int:
+    return (SELF_SIZE + NEIGHBOUR_SIZE * num_neighbours + OBSTACLE_SIZE * num_obstacles_observed
+            + (2 * patch_half + 1) ** 2)
+
+
+def _nearest(dist: jax.Array, visible: jax.Array, k: int) -> tuple[jax.Array, jax.Array]:
+    """Indices (N, k) of the k nearest visible items per row of dist (N, C), and their mask.
+
+    Rows with fewer than k visible items get masked slots (index 0, mask False).
+    """
+    score = jnp.where(visible, dist, jnp.inf)
+    if score.shape[1] < k:  # fewer candidates than slots: pad with never-visible columns
+        score = jnp.pad(score, ((0, 0), (0, k - score.shape[1])), constant_values=jnp.inf)
+    neg, idx = jax.lax.top_k(-score, k)
+    mask = jnp.isfinite(neg)
+    return jnp.where(mask, idx, 0), mask
+
+
+def _take(values: jax.Array, idx: jax.Array, mask: jax.Array) -> jax.Array:
+    """values (N, C, D) gathered at idx (N, k) -> (N, k, D), zero where masked."""
+    values = values if values.shape[1] > 0 else jnp.zeros((values.shape[0], 1, values.shape[2]))
+    out = jnp.take_along_axis(values, idx[..., None], axis=1)
+    return jnp.where(mask[..., None], out, 0.0)
+
+
+def observe(state: EnvState, params: EnvParams, num_neighbours: int,
+            num_obstacles_observed: int, patch_half: int) -> jax.Array:
+    """(N, obs_size) float32 local observations; see UAVEnv's docstring for every entry."""
+    n = state.pos.shape[0]
+    half_arena = params.arena_size / 2.0
+    pos_scale = jnp.stack([half_arena, half_arena, params.ceiling / 2.0])
+    vel_scale = jnp.stack([params.max_speed_h, params.max_speed_h, params.max_speed_v])
+    flying = state.flying
+
+    to_target = state.target - state.pos
+    target_dist = jnp.sqrt(jnp.sum(to_target * to_target, -1, keepdims=True) + 1e-9)
+    time_left = 1.0 - state.t / params.max_steps
+    own = jnp.concatenate([
+        state.pos / pos_scale - 1.0,
+        state.vel / vel_scale,
+        to_target / pos_scale,
+        to_target / target_dist,
+        target_dist / params.arena_size,
+        jnp.broadcast_to(time_left, (n, 1)),
+    ], axis=-1)
+
+    # Other UAVs: only flying ones within the sensing radius, nearest first.
+    rel = state.pos[None, :, :] - state.pos[:, None, :]  # (N, N, 3): j relative to i
+    dist = jnp.sqrt(jnp.sum(rel * rel, -1) + 1e-9)
+    visible = flying[None, :] & ~jnp.eye(n, dtype=bool) & (dist < params.sensing_radius)
+    idx, mask = _nearest(dist, visible, num_neighbours)
+    rel_vel = state.vel[None, :, :] - state.vel[:, None, :]
+    neighbour_feats = jnp.concatenate(
+        [rel / params.sensing_radius, rel_vel / params.max_speed_h], axis=-1)
+    neighbours = jnp.concatenate(
+        [_take(neighbour_feats, idx, mask), mask[..., None].astype(jnp.float32)], axis=-1)
+
+    # Obstacles: horizontal vector to the nearest point of each cylinder's surface.
+    centre = state.obstacles[None, :, :2] - state.pos[:, None, :2]  # (N, M, 2)
+    centre_dist = jnp.sqrt(jnp.sum(centre * centre, -1) + 1e-9)
+    radius = jnp.broadcast_to(state.obstacles[None, :, 2], centre_dist.shape)
+    surface = centre_dist - radius  # (N, M) m, negative inside
+    o_idx, o_mask = _nearest(surface, surface < params.sensing_radius, num_obstacles_observed)
+    above = state.obstacles[None, :, 3] - state.pos[:, None, 2]
+    obstacle_feats = jnp.concatenate([
+        centre / centre_dist[..., None] * surface[..., None] / params.sensing_radius,
+        surface[..., None] / params.sensing_radius,
+        above[..., None] / params.ceiling,
+        radius[..., None] / params.sensing_radius,
+    ], axis=-1)
+    obstacles = jnp.concatenate(
+        [_take(obstacle_feats, o_idx, o_mask), o_mask[..., None].astype(jnp.float32)], axis=-1)
+
+    cover = coverage.patch(state.covered, state.pos, params, patch_half)
+    return jnp.concatenate([
+        own,
+        neighbours.reshape(n, -1),
+        obstacles.reshape(n, -1),
+        cover,
+    ], axis=-1).astype(jnp.float32)
+
+
+def global_state_from_obs(obs: jax.Array, state: EnvState) -> jax.Array:
+    """(N, N * (obs_size + 2) + N): every UAV's observation and status (arrived, crashed),
+    the same for all rows, followed by the row's agent id as a one-hot vector."""
+    n = obs.shape[0]
+    status = jnp.stack([state.arrived, state.crashed], -1).astype(jnp.float32)
+    joint = jnp.concatenate([obs, status], -1).reshape(-1)
+    return jnp.concatenate([jnp.broadcast_to(joint, (n, joint.shape[0])),
+                            jnp.eye(n, dtype=jnp.float32)], -1)

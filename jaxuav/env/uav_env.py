@@ -1,0 +1,229 @@
+"""The pure-functional 3D multi-UAV environment."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from jaxuav.env import coverage, dynamics, reward, scenario, sensing
+from jaxuav.env.types import EnvParams, EnvState
+
+
+class UAVEnv:
+    """N UAVs fly to their own targets past cylindrical obstacles, covering the ground on the way.
+
+    A Dec-POMDP; every method is a pure function of its arguments (jit, vmap and scan work).
+    The constructor takes only the integers that fix array shapes; physical numbers live in
+    `EnvParams` (`env.default_params`) and can change without recompiling.
+
+    Shapes: N = num_uavs, M = num_obstacles, G = grid_size, K = num_neighbours,
+    L = num_obstacles_observed, P = 2 * patch_half + 1.
+
+    Observation (N, obs_size) float32, obs_size = 14 + 7 K + 6 L + P^2 (78 by default),
+    independent of N. For each UAV, in order:
+      [0:3]   own position: x / (S/2) - 1, y / (S/2) - 1, z / (H/2) - 1  (S arena side, H ceiling)
+      [3:6]   own velocity: vx / v_h, vy / v_h, vz / v_v  (speed limits)
+      [6:9]   vector to own target, scaled like the position: dx / (S/2), dy / (S/2), dz / (H/2)
+      [9:12]  unit vector to own target
+      [12]    distance to own target / S
+      [13]    fraction of the episode left: 1 - t / max_steps
+      then K neighbour slots, nearest first, each 7 numbers: position of the other UAV relative to
+              this one / sensing radius (3), relative velocity / v_h (3), visible (1). Only other
+              UAVs still flying and within the sensing radius (3D distance) are visible; empty
+              slots are all zero.
+      then L obstacle slots, nearest surface first, each 6 numbers: horizontal vector to the
+              nearest point of the cylinder's surface / sensing radius (2), signed horizontal
+              distance to the surface / sensing radius (1, negative inside), obstacle height minus
+              own altitude / H (1), obstacle radius / sensing radius (1), visible (1). Visible
+              means the surface is within the sensing radius horizontally.
+      then P x P cells of the team coverage map centred on the UAV's cell (row-major in x, y):
+              1 = covered or outside the arena, 0 = still to cover.
+
+    Action (N, 3) float32 in [-1, 1]: acceleration command per axis, times `max_accel`. Non-finite
+    entries are replaced by 0 and out-of-range ones clipped; both are counted in
+    info["action_nonfinite"] and info["action_clipped"]. Actions of UAVs no longer flying are
+    ignored.
+
+    Dynamics per step (dt s): v' = limit(v + (max_accel * a + wind) dt), p' = p + v' dt, where
+    limit clips the horizontal speed norm to max_speed_h and |vz| to max_speed_v, and wind is
+    wind_mean + wind_std * N(0, I) (m/s^2). The geofence clamps p' to [0, S]^2 x [0, H] and zeroes
+    the velocity along a clamped axis; touching a side wall or the ceiling is a geofence contact.
+
+    Events (checked for UAVs flying at the start of the step):
+      crash, ground: the unclamped altitude z' <= 0;
+      crash, obstacle: horizontal distance from p' to a cylinder's axis < its radius + uav_radius
+              and z' < its height (so a UAV above a low obstacle is safe);
+      crash, UAV-UAV: two flying UAVs' closest approach during the step < collision_distance
+              (both crash);
+      arrival: not crashed and the closest approach of the step's segment to the own target
+              < arrival_radius. An arrived UAV lands: it stops, stays put and leaves play
+              (no longer observed, collided with or covering). A crashed UAV stays put too.
+    The episode terminates when no UAV is flying and truncates when t reaches max_steps.
+
+    Team reward, the same for every UAV: reward = alpha r_time + beta r_safety + gamma r_coverage
+    with (alpha, beta, gamma) = reward_weights; each component is a mean over the N UAVs:
+      r_time     = (1/N) sum_i [ -time_cost * flying_i + arrival_bonus * arrived_now_i ]
+      r_safety   = (1/N) [ progress_scale * sum_i (d_i - d_i')          (progress toward targets)
+                         - separation_penalty * sum_{i<j} max(0, 1 - d_ij / safe_distance)
+                         - crash_penalty * #crashed_now - geofence_penalty * #fence contacts ]
+                   where d_i is the distance to the own target and d_ij the separation of two
+                   UAVs flying at the start of the step;
+      r_coverage = (cells covered for the first time this step) / G^2.
+    Defaults: time_cost 0.005, arrival_bonus 1, progress_scale 0.01 /m, separation_penalty 0.05,
+    safe_distance 10 m, crash_penalty 2, geofence_penalty 0.05, weights (1, 1, 1).
+
+    Coverage: a flying UAV covers every cell whose centre lies within its camera footprint,
+    radius min(footprint_slope * z, footprint_cap) m on the ground (45 deg half-angle, capped at
+    15 m by default), so altitude trades coverage against the climb.
+
+    step returns (obs, state, reward (N,), done (N,), info). done_i = UAV i no longer flying, or
+    the episode is over. info: "reward_components" (N, 3); "terminated", "truncated" () bool;
+    "arrived", "crashed" (N,) bool (status after the step); "arrived_now", "crash_ground",
+    "crash_obstacle", "crash_uav", "fence" (N,) bool (events of this step); "coverage" ()
+    fraction of the grid covered; "action_nonfinite", "action_clipped" (N,) int32;
+    "min_separation" () m between UAVs flying at the start of the step (inf if fewer than two).
+    """
+
+    def __init__(self, num_uavs: int = 4, num_obstacles: int = 8, grid_size: int = 20,
+                 num_neighbours: int = 3, num_obstacles_observed: int = 3, patch_half: int = 2,
+                 footprint_half: int = 2):
+        for name, value, low in [("num_uavs", num_uavs, 1), ("num_obstacles", num_obstacles, 0),
+                                 ("grid_size", grid_size, 1), ("num_neighbours", num_neighbours, 0),
+                                 ("num_obstacles_observed", num_obstacles_observed, 0),
+                                 ("patch_half", patch_half, 0),
+                                 ("footprint_half", footprint_half, 0)]:
+            if not isinstance(value, int) or isinstance(value, bool) or value < low:
+                raise ValueError(f"UAVEnv: {name} must be an int >= {low}, got {value!r}")
+        self.num_uavs = num_uavs
+        self.num_obstacles = num_obstacles
+        self.grid_size = grid_size
+        self.num_neighbours = num_neighbours
+        self.num_obstacles_observed = num_obstacles_observed
+        self.patch_half = patch_half
+        self.footprint_half = footprint_half
+
+    # ----------------------------------------------------------------------------------- sizes
+    @property
+    def default_params(self) -> EnvParams:
+        return EnvParams()
+
+    @property
+    def obs_size(self) -> int:
+        return sensing.obs_size(self.num_neighbours, self.num_obstacles_observed, self.patch_half)
+
+    @property
+    def action_size(self) -> int:
+        return 3
+
+    @property
+    def global_state_size(self) -> int:
+        return self.num_uavs * (self.obs_size + 2) + self.num_uavs
+
+    def check_params(self, params: EnvParams) -> list[str]:
+        """Problems (human-readable) with params for this env's shapes; empty if none."""
+        problems = []
+        cell = float(params.arena_size) / self.grid_size
+        if float(params.footprint_cap) >= (self.footprint_half + 0.5) * cell:
+            problems.append(
+                f"footprint_cap {params.footprint_cap} m does not fit the coverage window of "
+                f"footprint_half={self.footprint_half} cells of {cell:g} m: it must be < "
+                f"{(self.footprint_half + 0.5) * cell:g} m (raise footprint_half)")
+        starts_in = float(params.start_x[1]) >= float(params.obstacle_x[0]) - float(
+            params.obstacle_radius[1]) - float(params.uav_radius)
+        targets_in = float(params.target_x[0]) <= float(params.obstacle_x[1]) + float(
+            params.obstacle_radius[1]) + float(params.uav_radius)
+        if self.num_obstacles and (starts_in or targets_in):
+            problems.append("start_x / target_x bands overlap the obstacle band (obstacle_x "
+                            "widened by obstacle_radius): scenarios would not be valid")
+        return problems
+
+    # ------------------------------------------------------------------------------------ api
+    def reset(self, key: jax.Array, params: EnvParams) -> tuple[jax.Array, EnvState]:
+        state = scenario.generate(key, params, self.num_uavs, self.num_obstacles, self.grid_size)
+        # The ground under the base is seen before take-off: it is covered, not paid for.
+        covered, _ = coverage.update(state.covered, state.pos, jnp.ones(self.num_uavs, bool),
+                                     params, self.footprint_half)
+        state = state.replace(covered=covered)
+        return self.observe(state, params), state
+
+    def observe(self, state: EnvState, params: EnvParams) -> jax.Array:
+        return sensing.observe(state, params, self.num_neighbours, self.num_obstacles_observed,
+                               self.patch_half)
+
+    def global_state(self, state: EnvState, params: EnvParams) -> jax.Array:
+        """(N, global_state_size): joint observation + status of all UAVs, plus agent id."""
+        return sensing.global_state_from_obs(self.observe(state, params), state)
+
+    def step(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams
+             ) -> tuple[jax.Array, EnvState, jax.Array, jax.Array, dict[str, Any]]:
+        n = self.num_uavs
+        clean = dynamics.sanitise_action(action)
+        flying = state.flying
+
+        accel = clean.action * params.max_accel + params.wind_mean
+        gust = jax.lax.cond(
+            params.wind_std > 0,
+            lambda k: params.wind_std * jax.random.normal(k, (n, 3)),
+            lambda k: jnp.zeros((n, 3)),
+            key)
+        motion = dynamics.integrate(state.pos, state.vel, accel + gust, params)
+        pos = jnp.where(flying[:, None], motion.pos, state.pos)
+
+        # Events.
+        rel0 = state.pos[None, :, :] - state.pos[:, None, :]
+        rel1 = pos[None, :, :] - pos[:, None, :]
+        closest = dynamics.closest_approach(rel0, rel1)  # (N, N)
+        both = flying[:, None] & flying[None, :] & ~jnp.eye(n, dtype=bool)
+        crash_uav = jnp.any(both & (closest < params.collision_distance), axis=-1)
+        crash_obstacle = scenario.inside_obstacle(pos, state.obstacles, params.uav_radius) \
+            if self.num_obstacles else jnp.zeros((n,), bool)
+        crash_ground = motion.below_ground
+        crashed_now = flying & (crash_ground | crash_obstacle | crash_uav)
+        to_target = dynamics.closest_approach(state.target - state.pos, state.target - pos)
+        arrived_now = flying & ~crashed_now & (to_target < params.arrival_radius)
+
+        covering = flying & ~crashed_now
+        covered, new_cells = coverage.update(state.covered, pos, covering, params,
+                                             self.footprint_half)
+
+        d_before = jnp.linalg.norm(state.target - state.pos, axis=-1)
+        d_after = jnp.linalg.norm(state.target - pos, axis=-1)
+        separation = jnp.sqrt(jnp.sum(rel1 * rel1, -1) + 1e-9)
+        events = reward.StepEvents(
+            was_flying=flying, arrived=arrived_now, crashed=crashed_now,
+            fence=motion.fence & flying, progress=jnp.where(flying, d_before - d_after, 0.0),
+            separation=separation, new_cells=new_cells)
+        parts = reward.components(events, params, self.grid_size ** 2)
+        team_reward = reward.weighted(parts, params)
+
+        new_state = state.replace(
+            pos=pos,
+            vel=jnp.where((flying & ~crashed_now & ~arrived_now)[:, None], motion.vel, 0.0),
+            arrived=state.arrived | arrived_now,
+            crashed=state.crashed | crashed_now,
+            covered=covered,
+            t=state.t + 1,
+        )
+        terminated = ~jnp.any(new_state.flying)
+        truncated = (new_state.t >= params.max_steps) & ~terminated
+        done = ~new_state.flying | terminated | truncated
+        obs = self.observe(new_state, params)
+        info = {
+            "reward_components": jnp.broadcast_to(parts, (n, 3)),
+            "terminated": terminated,
+            "truncated": truncated,
+            "arrived": new_state.arrived,
+            "crashed": new_state.crashed,
+            "arrived_now": arrived_now,
+            "crash_ground": crashed_now & crash_ground,
+            "crash_obstacle": crashed_now & crash_obstacle & ~crash_ground,
+            "crash_uav": crashed_now & crash_uav & ~crash_ground & ~crash_obstacle,
+            "fence": events.fence,
+            "coverage": jnp.mean(covered, dtype=jnp.float32),
+            "action_nonfinite": clean.nonfinite,
+            "action_clipped": clean.clipped,
+            "min_separation": jnp.min(jnp.where(both, separation, jnp.inf)),
+        }
+        return obs, new_state, jnp.broadcast_to(team_reward, (n,)), done, info
