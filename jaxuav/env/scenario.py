@@ -31,13 +31,21 @@ def _scale(u: jax.Array, bounds: tuple) -> jax.Array:
     return bounds[0] + u * (bounds[1] - bounds[0])
 
 
+def _uniform16(key: jax.Array, count: int) -> jax.Array:
+    """(count,) uniforms in [0, 1) with 16-bit resolution (3 mm over 200 m), two per 32-bit
+    draw: the reset runs on every step under auto-reset, and the PRNG is most of its cost."""
+    bits = jax.random.bits(key, ((count + 1) // 2,), jnp.uint32)
+    halves = jnp.stack([bits >> 16, bits & 0xFFFF], -1).reshape(-1)[:count]
+    return (halves.astype(jnp.float32) + 0.5) / 65536.0
+
+
 def generate(key: jax.Array, params: EnvParams, num_uavs: int, num_obstacles: int,
              grid_size: int) -> EnvState:
     """A fresh episode: starts, one target per UAV, cylinders; nothing covered yet."""
     n, m = num_uavs, num_obstacles
     # One draw for the whole layout: on CPU each separate PRNG call costs a small loop of
     # its own, and a reset runs on every step under auto-reset.
-    u = jax.random.uniform(key, (6 * n + 4 * m,))
+    u = _uniform16(key, 6 * n + 4 * m)
     un, um = u[:6 * n].reshape(6, n), u[6 * n:].reshape(4, m)
     start = jnp.stack([_scale(un[0], params.start_x), _lanes(un[1], params),
                        _scale(un[2], params.start_z)], axis=-1)

@@ -87,13 +87,11 @@ class UAVEnv:
     """
 
     def __init__(self, num_uavs: int = 4, num_obstacles: int = 8, grid_size: int = 20,
-                 num_neighbours: int = 3, num_obstacles_observed: int = 3, patch_half: int = 2,
-                 footprint_half: int = 2):
+                 num_neighbours: int = 3, num_obstacles_observed: int = 3, patch_half: int = 2):
         for name, value, low in [("num_uavs", num_uavs, 1), ("num_obstacles", num_obstacles, 0),
                                  ("grid_size", grid_size, 1), ("num_neighbours", num_neighbours, 0),
                                  ("num_obstacles_observed", num_obstacles_observed, 0),
-                                 ("patch_half", patch_half, 0),
-                                 ("footprint_half", footprint_half, 0)]:
+                                 ("patch_half", patch_half, 0)]:
             if not isinstance(value, int) or isinstance(value, bool) or value < low:
                 raise ValueError(f"UAVEnv: {name} must be an int >= {low}, got {value!r}")
         self.num_uavs = num_uavs
@@ -102,7 +100,6 @@ class UAVEnv:
         self.num_neighbours = num_neighbours
         self.num_obstacles_observed = num_obstacles_observed
         self.patch_half = patch_half
-        self.footprint_half = footprint_half
 
     # ----------------------------------------------------------------------------------- sizes
     @property
@@ -124,12 +121,6 @@ class UAVEnv:
     def check_params(self, params: EnvParams) -> list[str]:
         """Problems (human-readable) with params for this env's shapes; empty if none."""
         problems = []
-        cell = float(params.arena_size) / self.grid_size
-        if float(params.footprint_cap) >= (self.footprint_half + 0.5) * cell:
-            problems.append(
-                f"footprint_cap {params.footprint_cap} m does not fit the coverage window of "
-                f"footprint_half={self.footprint_half} cells of {cell:g} m: it must be < "
-                f"{(self.footprint_half + 0.5) * cell:g} m (raise footprint_half)")
         starts_in = float(params.start_x[1]) >= float(params.obstacle_x[0]) - float(
             params.obstacle_radius[1]) - float(params.uav_radius)
         targets_in = float(params.target_x[0]) <= float(params.obstacle_x[1]) + float(
@@ -144,7 +135,7 @@ class UAVEnv:
         state = scenario.generate(key, params, self.num_uavs, self.num_obstacles, self.grid_size)
         # The ground under the base is seen before take-off: it is covered, not paid for.
         covered, _ = coverage.update(state.covered, state.pos, jnp.ones(self.num_uavs, bool),
-                                     params, self.footprint_half)
+                                     params)
         state = state.replace(covered=covered)
         return self.observe(state, params), state
 
@@ -185,8 +176,7 @@ class UAVEnv:
         arrived_now = flying & ~crashed_now & (to_target < params.arrival_radius)
 
         covering = flying & ~crashed_now
-        covered, new_cells = coverage.update(state.covered, pos, covering, params,
-                                             self.footprint_half)
+        covered, new_cells = coverage.update(state.covered, pos, covering, params)
 
         d_before = jnp.linalg.norm(state.target - state.pos, axis=-1)
         d_after = jnp.linalg.norm(state.target - pos, axis=-1)

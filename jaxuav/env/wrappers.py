@@ -37,6 +37,10 @@ class AutoResetState:
 class AutoResetWrapper:
     """Wraps an env with the jaxuav API; starts a new episode as soon as one ends.
 
+    The wrapped env must provide reset, step and observe(state, params) -> obs, and keep in
+    its state `arrived` and `crashed` (N,) flags (the episode statistics and the global state
+    read them).
+
     step returns the new episode's first observation where an episode ended, and in info:
       "final_obs" (N, obs_size): the last observation of the episode that just ended (equal to
           the returned obs where none ended); use it to bootstrap values on truncation;
@@ -90,10 +94,14 @@ class AutoResetWrapper:
             "success": jnp.all(env_state.arrived),
             "min_separation": stats.min_separation,
         }
-        reset_obs, reset_state = self.env.reset(k_reset, params)
+        # A fresh scenario is drawn on every step and kept only where an episode ended (vmap
+        # turns any branch into a select). Observing the selected state once, instead of both
+        # states, leaves the finished episode's observation to `final_obs`, which XLA drops
+        # when the caller does not use it.
+        _, reset_state = self.env.reset(k_reset, params)
         pick = lambda new, old: jax.lax.select(  # noqa: E731
             jnp.broadcast_to(episode_done, old.shape), new, old)
-        obs = pick(reset_obs, obs)
         env_state = jax.tree.map(pick, reset_state, env_state)
         stats = jax.tree.map(pick, EpisodeStats.zero(), stats)
+        obs = self.env.observe(env_state, params)
         return obs, AutoResetState(env_state=env_state, stats=stats), rew, done, info

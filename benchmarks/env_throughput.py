@@ -1,0 +1,93 @@
+"""Environment throughput: jitted lax.scan of the vmapped, auto-resetting step.
+
+Random uniform actions; the observation, reward and done flags are consumed so XLA cannot drop
+them. Compile time is measured separately from the steady state (best of several timed runs
+after a warm-up run).
+
+    python benchmarks/env_throughput.py [--envs 16 256 4096] [--uavs 2 4 8] [--steps 200]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+
+import jax
+import jax.numpy as jnp
+
+from jaxuav.env import AutoResetWrapper, UAVEnv
+
+
+def make_rollout(num_envs: int, num_uavs: int, num_steps: int):
+    env = AutoResetWrapper(UAVEnv(num_uavs=num_uavs))
+    params = env.default_params
+
+    def rollout(key):
+        key, k_reset = jax.random.split(key)
+        _, state = jax.vmap(env.reset, (0, None))(jax.random.split(k_reset, num_envs), params)
+
+        def body(carry, _):
+            state, key, checksum = carry
+            key, k_act, k_step = jax.random.split(key, 3)
+            action = jax.random.uniform(k_act, (num_envs, num_uavs, 3), minval=-1.0, maxval=1.0)
+            obs, state, reward, done, _ = jax.vmap(env.step, (0, 0, 0, None))(
+                jax.random.split(k_step, num_envs), state, action, params)
+            checksum = checksum + jnp.sum(obs) + jnp.sum(reward) + jnp.sum(done)
+            return (state, key, checksum), None
+
+        (_, _, checksum), _ = jax.lax.scan(body, (state, key, jnp.zeros(())), None, num_steps)
+        return checksum
+
+    return jax.jit(rollout)
+
+
+def measure(num_envs: int, num_uavs: int, num_steps: int, repeats: int = 3) -> dict:
+    fn = make_rollout(num_envs, num_uavs, num_steps)
+    key = jax.random.key(0)
+    t0 = time.perf_counter()
+    compiled = fn.lower(key).compile()
+    compile_s = time.perf_counter() - t0
+    jax.block_until_ready(compiled(key))  # warm-up: first runs pay allocation and thread start
+    best = float("inf")
+    for i in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(compiled(jax.random.key(i + 1)))
+        best = min(best, time.perf_counter() - t0)
+    env_steps = num_envs * num_steps
+    return {"num_envs": num_envs, "num_uavs": num_uavs, "num_steps": num_steps,
+            "compile_s": compile_s, "run_s": best, "env_steps_per_s": env_steps / best,
+            "uav_steps_per_s": env_steps * num_uavs / best}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--envs", type=int, nargs="+", default=[16, 256, 4096])
+    ap.add_argument("--uavs", type=int, nargs="+", default=[2, 4, 8])
+    ap.add_argument("--steps", type=int, default=200, help="steps per timed scan (per env)")
+    ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results",
+                                                  "env_throughput.json"))
+    args = ap.parse_args()
+    rows = []
+    print(f"{'envs':>6} {'uavs':>4} {'compile s':>9} {'env-steps/s':>13} {'UAV-steps/s':>13}")
+    for num_uavs in args.uavs:
+        for num_envs in args.envs:
+            # Keep each timed run around 10^6 env steps at most so large batches stay quick.
+            steps = max(10, min(args.steps, 1_000_000 // num_envs))
+            r = measure(num_envs, num_uavs, steps)
+            rows.append(r)
+            print(f"{num_envs:>6} {num_uavs:>4} {r['compile_s']:>9.2f} "
+                  f"{r['env_steps_per_s']:>13,.0f} {r['uav_steps_per_s']:>13,.0f}", flush=True)
+    machine = {"platform": platform.platform(), "processor": platform.processor(),
+               "cpu_count": os.cpu_count(), "jax": jax.__version__,
+               "device": str(jax.devices()[0])}
+    os.makedirs(os.path.dirname(args.out), exist_ok=True)
+    with open(args.out, "w") as f:
+        json.dump({"machine": machine, "results": rows}, f, indent=2)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
