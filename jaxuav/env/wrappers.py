@@ -8,7 +8,6 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxuav.env.sensing import global_state_from_obs
 from jaxuav.env.types import EnvParams, EnvState
 
 
@@ -37,14 +36,15 @@ class AutoResetState:
 class AutoResetWrapper:
     """Wraps an env with the jaxuav API; starts a new episode as soon as one ends.
 
-    The wrapped env must provide reset, step and observe(state, params) -> obs, and keep in
-    its state `arrived` and `crashed` (N,) flags (the episode statistics and the global state
-    read them).
+    The wrapped env must provide reset, step, observe(state, params) -> obs and
+    global_state(state, params), and keep `arrived` and `crashed` (N,) flags in its state (the
+    episode statistics read them).
 
     step returns the new episode's first observation where an episode ended, and in info:
       "final_obs" (N, obs_size): the last observation of the episode that just ended (equal to
           the returned obs where none ended); use it to bootstrap values on truncation;
       "final_global_state" (N, global_state_size): the same for the critic's input;
+      "global_state" (N, global_state_size): the critic's input for the returned obs;
       "episode_done" () bool: an episode ended at this step, and "episode" its statistics:
           return, components (3,), length, arrivals (fraction of UAVs at target), crashes
           (fraction crashed), crash_causes (3,) counts, coverage (fraction of the grid),
@@ -81,7 +81,7 @@ class AutoResetWrapper:
         )
         episode_done = info["terminated"] | info["truncated"]
         info["final_obs"] = obs
-        info["final_global_state"] = global_state_from_obs(obs, env_state)
+        info["final_global_state"] = self.env.global_state(env_state, params)
         info["episode_done"] = episode_done
         info["episode"] = {
             "return": stats.returns,
@@ -104,4 +104,6 @@ class AutoResetWrapper:
         env_state = jax.tree.map(pick, reset_state, env_state)
         stats = jax.tree.map(pick, EpisodeStats.zero(), stats)
         obs = self.env.observe(env_state, params)
+        # Same subexpression as obs for UAVEnv: XLA computes the observation once.
+        info["global_state"] = self.env.global_state(env_state, params)
         return obs, AutoResetState(env_state=env_state, stats=stats), rew, done, info

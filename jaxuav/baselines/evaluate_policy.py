@@ -1,0 +1,144 @@
+"""Roll a policy out over many episodes (jitted, vmapped) and collect per-episode metrics.
+
+A policy is `policy_fn(key, obs) -> action` for one env: obs (N, obs_size), action (N, 3) in
+[-1, 1]. A recurrent policy passes `init_carry` (its state for one env, e.g. (N, hidden)) and has
+the form `policy_fn(key, obs, carry, done) -> (action, carry)`, where done (N,) bool is the
+previous step's done (all True on an episode's first observation): reset the carry there.
+
+policy_fn is a static argument of the compiled rollout: pass the same function object to reuse
+it. To evaluate new network weights without recompiling, pass
+`jax.tree_util.Partial(apply_fn, weights)`; its arrays are traced, only apply_fn is static.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.tree_util import Partial
+
+from jaxuav.env import AutoResetWrapper
+from jaxuav.env.types import EnvParams, EnvState
+
+
+def _stateless(policy: Callable, key: jax.Array, obs: jax.Array, carry: Any, done: jax.Array):
+    return policy(key, obs), carry
+
+
+def _as_recurrent(policy_fn: Callable, init_carry: Any) -> tuple[Partial, Any]:
+    """The policy in the recurrent form, as a pytree, with its initial carry."""
+    policy = policy_fn if isinstance(policy_fn, Partial) else Partial(policy_fn)
+    if init_carry is not None:
+        return policy, init_carry
+    return Partial(_stateless, policy), ()
+
+
+@partial(jax.jit, static_argnames=("env", "num_episodes"))
+def _rollout_stats(env, policy: Partial, key: jax.Array, num_episodes: int, params: EnvParams,
+                   init_carry: Any) -> dict[str, jax.Array]:
+    wrapped = AutoResetWrapper(env)
+    k_reset, key = jax.random.split(key)
+    obs, state = jax.vmap(wrapped.reset, (0, None))(jax.random.split(k_reset, num_episodes),
+                                                     params)
+    carry = jax.tree.map(lambda x: jnp.broadcast_to(x, (num_episodes, *jnp.shape(x))), init_carry)
+    done = jnp.ones((num_episodes, env.num_uavs), bool)
+    # Placeholder per-episode stats with the right shapes, filled when each episode first ends.
+    _, _, _, _, info0 = jax.eval_shape(lambda: jax.vmap(wrapped.step, (0, 0, 0, None))(
+        jax.random.split(key, num_episodes), state,
+        jnp.zeros((num_episodes, env.num_uavs, 3)), params))
+    stats = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), info0["episode"])
+    recorded = jnp.zeros(num_episodes, bool)
+
+    def body(loop):
+        key, obs, state, carry, done, stats, recorded = loop
+        key, k_act, k_step = jax.random.split(key, 3)
+        action, carry = jax.vmap(policy)(jax.random.split(k_act, num_episodes), obs, carry, done)
+        obs, state, _, done, info = jax.vmap(wrapped.step, (0, 0, 0, None))(
+            jax.random.split(k_step, num_episodes), state, action, params)
+        first = info["episode_done"] & ~recorded
+        stats = jax.tree.map(
+            lambda new, old: jnp.where(first.reshape(-1, *[1] * (old.ndim - 1)), new, old),
+            info["episode"], stats)
+        return key, obs, state, carry, done, stats, recorded | info["episode_done"]
+
+    loop = (key, obs, state, carry, done, stats, recorded)
+    return jax.lax.while_loop(lambda loop: ~jnp.all(loop[-1]), body, loop)[-2]
+
+
+def rollout_stats(env, policy_fn: Callable, key: jax.Array, num_episodes: int,
+                  params: EnvParams, init_carry: Any = None) -> dict[str, np.ndarray]:
+    """Run num_episodes independent episodes of `env` to their end under policy_fn.
+
+    Episodes run in parallel (vmap) inside one compiled while-loop, which stops once every
+    episode has ended (terminated, or truncated at params.max_steps).
+    Returns per-episode numpy arrays (E = num_episodes):
+      "return" (E,) team return; "components" (E, 3) summed r_time, r_safety, r_coverage;
+      "arrivals", "crashes" (E,) fraction of UAVs that arrived / crashed;
+      "crash_causes" (E, 3) int counts of ground, obstacle, UAV-UAV crashes;
+      "coverage" (E,) fraction of the grid covered at the end; "success" (E,) bool, all arrived;
+      "length" (E,) int steps; "min_separation" (E,) m between flying UAVs (inf if never two).
+    """
+    policy, carry = _as_recurrent(policy_fn, init_carry)
+    stats = _rollout_stats(env, policy, key, num_episodes, params, carry)
+    return {name: np.asarray(value) for name, value in jax.device_get(stats).items()}
+
+
+def rollout_episode(env, policy_fn: Callable, key: jax.Array, params: EnvParams,
+                    num_steps: int | None = None, init_carry: Any = None
+                    ) -> tuple[dict[str, np.ndarray], EnvState]:
+    """One episode of the raw env, for pictures and waypoints; policy_fn as in rollout_stats.
+
+    Runs num_steps steps (default params.max_steps), stopping the record where the episode ends.
+    Returns (traj, final_state): traj["pos"] (T + 1, N, 3) m, start included; traj["arrived"],
+    traj["crashed"] (T + 1, N) bool; traj["reward"] (T,) team reward; traj["coverage"] (T,);
+    T = episode length. final_state is the EnvState at the end of the episode (numpy leaves).
+    """
+    policy, carry = _as_recurrent(policy_fn, init_carry)
+    num_steps = int(params.max_steps) if num_steps is None else num_steps
+    record, final = _episode(env, policy, key, params, carry, num_steps)
+    record, final = jax.device_get((record, final))
+    length = int(record["length"])
+    traj = {
+        "pos": record["pos"][:length + 1],
+        "arrived": record["arrived"][:length + 1],
+        "crashed": record["crashed"][:length + 1],
+        "reward": record["reward"][:length],
+        "coverage": record["coverage"][:length],
+    }
+    return traj, final
+
+
+@partial(jax.jit, static_argnames=("env", "num_steps"))
+def _episode(env, policy: Partial, key: jax.Array, params: EnvParams, init_carry: Any,
+             num_steps: int):
+    k_reset, key = jax.random.split(key)
+    obs, state = env.reset(k_reset, params)
+    done = jnp.ones(env.num_uavs, bool)
+
+    def step(loop, k):
+        obs, state, carry, done, over = loop
+        k_act, k_step = jax.random.split(k)
+        action, carry = policy(k_act, obs, carry, done)
+        obs, new_state, reward, done, info = env.step(k_step, state, action, params)
+        # After the end, hold the final state (the raw env would keep counting time).
+        new_state = jax.tree.map(lambda a, b: jnp.where(over, a, b), state, new_state)
+        out = {"pos": new_state.pos, "arrived": new_state.arrived, "crashed": new_state.crashed,
+               "reward": jnp.where(over, 0.0, reward[0]), "coverage": info["coverage"],
+               "live": ~over}
+        over = over | info["terminated"] | info["truncated"]
+        return (obs, new_state, carry, done, over), out
+
+    loop = (obs, state, init_carry, done, jnp.zeros((), bool))
+    (_, final, _, _, _), out = jax.lax.scan(step, loop, jax.random.split(key, num_steps))
+    record = {
+        "pos": jnp.concatenate([state.pos[None], out["pos"]]),
+        "arrived": jnp.concatenate([state.arrived[None], out["arrived"]]),
+        "crashed": jnp.concatenate([state.crashed[None], out["crashed"]]),
+        "reward": out["reward"],
+        "coverage": out["coverage"],
+        "length": jnp.sum(out["live"]),
+    }
+    return record, final

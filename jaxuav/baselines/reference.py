@@ -1,0 +1,254 @@
+"""A non-learning reference controller (and a uniform random policy) for `UAVEnv`.
+
+The controller is a rule on each UAV's own observation only (no shared state, no map, no memory):
+pick a free heading toward the target by casting rays against the visible obstacles, climb over
+the low ones, keep away from the other UAVs, and track the resulting desired velocity with a
+proportional velocity loop. It is the yardstick a learned policy should approach.
+
+Rule, per UAV, in SI units (m, m/s, m/s^2), with the constants of `ReferenceConfig`:
+  1. Altitude. The desired altitude is the cruise altitude (at least the camera footprint's cap,
+     for full coverage) while far from the target, the target's altitude within
+     descent_distance of it (horizontally), and at least `clearance` above the top of any
+     obstacle that blocks the straight line to the target within lookahead and can be
+     overflown (top + clearance below the ceiling margin). Vertical speed: climb_gain * error,
+     at most v_v; below the altitude floor, full climb.
+  2. Heading. An obstacle matters if its top is above the altitude the UAV will have reached
+     when it gets there, minus `clearance` (a UAV above a low obstacle is safe). Each of
+     num_headings horizontal directions (a fan that contains the exact target direction) is cast
+     as a ray against the matters-obstacles grown by obstacle_margin and against the arena's
+     side walls moved in by wall_margin; f = free distance along it, capped at lookahead.
+     score = heading_clear_weight * min(f, need) / need + cos(angle to target)
+             + heading_inertia * (speed_h / v_h) cos(angle to current velocity),
+     need = min(horizontal distance to target, lookahead). The best heading is flown at
+     min(v_h, approach_gain * distance, sqrt(2 braking_accel f)), a speed from which the UAV can
+     stop within the free distance; near the target the horizontal speed also waits for the
+     descent (at most v_v * horizontal distance / height error).
+  3. Safety net on the actual altitude: for each obstacle whose top is less than
+     safety_clearance below the UAV, the speed toward its surface is capped at
+     sqrt(2 braking_accel (s - keep_out)) (s the distance to the surface) and the removed speed
+     turned along the surface; inside keep_out a radial push obstacle_push (s_keep - s) is added.
+  4. Other UAVs: a push separation_push * (separation_distance - d) away from each visible UAV
+     closer than separation_distance (3D).
+  5. Velocity loop: action = (v_des - v) * velocity_gain / (max_accel * dt), clipped to [-1, 1];
+     velocity_gain = 1 would reach v_des in one step if unclipped (a P loop on the velocity,
+     i.e. a PD law on the position around the moving set-point).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from jaxuav.env.sensing import NEIGHBOUR_SIZE, OBSTACLE_SIZE, SELF_SIZE
+from jaxuav.env.types import EnvParams
+
+
+class ObsView(NamedTuple):
+    """One UAV's observation decoded back to SI units (see UAVEnv's docstring for the layout).
+
+    Shapes for obs (..., obs_size); K neighbour slots, L obstacle slots.
+    """
+
+    pos: jax.Array  # (..., 3) m
+    vel: jax.Array  # (..., 3) m/s
+    to_target: jax.Array  # (..., 3) m
+    time_left: jax.Array  # (...,) fraction of the episode left
+    nb_rel_pos: jax.Array  # (..., K, 3) m, other UAV minus this one
+    nb_rel_vel: jax.Array  # (..., K, 3) m/s
+    nb_visible: jax.Array  # (..., K) bool
+    ob_to_surface: jax.Array  # (..., L, 2) m, horizontal vector to the nearest surface point
+    ob_surface: jax.Array  # (..., L) m, signed horizontal distance to the surface
+    ob_above: jax.Array  # (..., L) m, obstacle height minus own altitude
+    ob_radius: jax.Array  # (..., L) m
+    ob_visible: jax.Array  # (..., L) bool
+    coverage_patch: jax.Array  # (..., P * P) 1 = covered or outside the arena
+
+
+def decode_obs(obs: jax.Array, params: EnvParams, num_neighbours: int,
+               num_obstacles_observed: int) -> ObsView:
+    """Split and unscale obs (..., obs_size) into an `ObsView`."""
+    k, m = num_neighbours, num_obstacles_observed
+    pos_scale = jnp.stack([params.arena_size / 2, params.arena_size / 2, params.ceiling / 2])
+    vel_scale = jnp.stack([params.max_speed_h, params.max_speed_h, params.max_speed_v])
+    lead = obs.shape[:-1]
+    nb_start = SELF_SIZE
+    ob_start = nb_start + NEIGHBOUR_SIZE * k
+    patch_start = ob_start + OBSTACLE_SIZE * m
+    nb = obs[..., nb_start:ob_start].reshape(*lead, k, NEIGHBOUR_SIZE)
+    ob = obs[..., ob_start:patch_start].reshape(*lead, m, OBSTACLE_SIZE)
+    r = params.sensing_radius
+    return ObsView(
+        pos=(obs[..., 0:3] + 1.0) * pos_scale,
+        vel=obs[..., 3:6] * vel_scale,
+        to_target=obs[..., 6:9] * pos_scale,
+        time_left=obs[..., 13],
+        nb_rel_pos=nb[..., 0:3] * r,
+        nb_rel_vel=nb[..., 3:6] * params.max_speed_h,
+        nb_visible=nb[..., 6] > 0.5,
+        ob_to_surface=ob[..., 0:2] * r,
+        ob_surface=ob[..., 2] * r,
+        ob_above=ob[..., 3] * params.ceiling,
+        ob_radius=ob[..., 4] * r,
+        ob_visible=ob[..., 5] > 0.5,
+        coverage_patch=obs[..., patch_start:],
+    )
+
+
+@struct.dataclass
+class ReferenceConfig:
+    """Constants of the reference rule (SI units); a pytree, so they can be swept under vmap."""
+
+    cruise_altitude: float = 20.0  # m, above the footprint cap (15 m) for full coverage
+    descent_distance: float = 40.0  # m, horizontal distance at which to head for the target's z
+    clearance: float = 5.0  # m above an obstacle's top to plan for
+    climb_gain: float = 0.5  # 1/s: vertical speed = gain * altitude error, up to v_v
+    altitude_floor: float = 3.0  # m, full climb below (the targets are at 5 m or more)
+    ceiling_margin: float = 3.0  # m kept below the ceiling
+    num_headings: int = struct.field(pytree_node=False, default=32)  # rays in the fan
+    lookahead: float = 50.0  # m, ray length (the sensing radius)
+    obstacle_margin: float = 5.0  # m added to obstacle radii for the rays
+    wall_margin: float = 5.0  # m from the side walls for the rays
+    heading_clear_weight: float = 3.0  # score of a clear ray relative to facing the target
+    heading_inertia: float = 0.3  # score for keeping the current heading, at full speed
+    approach_gain: float = 0.6  # 1/s: horizontal speed = gain * distance, up to v_h
+    braking_accel: float = 2.0  # m/s^2 assumed for stopping (< max_accel = 4)
+    safety_clearance: float = 1.5  # m: the safety net acts on obstacles taller than z - this
+    keep_out: float = 2.0  # m from an obstacle surface where the radial push starts
+    obstacle_push: float = 2.0  # 1/s, radial push per metre inside keep_out
+    separation_distance: float = 12.0  # m between UAVs where the push starts
+    separation_push: float = 1.0  # 1/s, push per metre inside separation_distance
+    velocity_gain: float = 0.8  # fraction of the velocity error corrected per step
+
+
+def _norm(v: jax.Array) -> jax.Array:
+    return jnp.sqrt(jnp.sum(v * v, -1) + 1e-9)
+
+
+def _unit(v: jax.Array) -> jax.Array:
+    return v / _norm(v)[..., None]
+
+
+def _perp(v: jax.Array) -> jax.Array:
+    """(..., 2) vectors rotated by +90 degrees."""
+    return jnp.stack([-v[..., 1], v[..., 0]], -1)
+
+
+def _ray_hits(rays: jax.Array, centres: jax.Array, radii: jax.Array, lookahead: float
+              ) -> jax.Array:
+    """(..., D, L) m along each ray (..., D, 2) from the UAV to each circle, lookahead if missed.
+
+    centres (..., L, 2) relative to the UAV, radii (..., L). From inside a circle, a ray is
+    blocked at 0 m if it points toward the centre, free otherwise.
+    """
+    b = jnp.einsum("...dk,...lk->...dl", rays, centres)  # projection of the centres on the rays
+    inside = (jnp.sum(centres * centres, -1) - radii ** 2)[..., None, :]  # < 0 inside
+    disc = b ** 2 - inside
+    entry = b - jnp.sqrt(jnp.maximum(disc, 0.0))
+    hit = jnp.where(inside < 0, b > 0, (disc >= 0) & (entry > 0))
+    return jnp.where(hit, jnp.clip(entry, 0.0, lookahead), lookahead)
+
+
+def _wall_distance(pos_h: jax.Array, rays: jax.Array, lo: float, hi: jax.Array) -> jax.Array:
+    """(..., D) m along each ray (..., D, 2) from pos_h (..., 2) to the square [lo, hi]^2."""
+    p = pos_h[..., None, :]
+    to_wall = jnp.where(rays > 0, (hi - p) / jnp.maximum(rays, 1e-6),
+                        (p - lo) / jnp.maximum(-rays, 1e-6))
+    return jnp.maximum(jnp.min(to_wall, -1), 0.0)
+
+
+def reference_action(obs: jax.Array, params: EnvParams, num_neighbours: int = 3,
+                     num_obstacles_observed: int = 3,
+                     config: ReferenceConfig = ReferenceConfig()) -> jax.Array:
+    """Reference actions (N, 3) in [-1, 1] from local observations obs (N, obs_size).
+
+    num_neighbours and num_obstacles_observed must match the env's (they locate the slots).
+    Works on any leading shape; every UAV uses only its own row. See the module docstring.
+    """
+    c = config
+    o = decode_obs(obs, params, num_neighbours, num_obstacles_observed)
+    z = o.pos[..., 2]
+    vel_h = o.vel[..., :2]
+    speed_h = _norm(vel_h)
+    goal_h = o.to_target[..., :2]
+    dist_h = _norm(goal_h)
+    goal_dir = _unit(goal_h)
+    target_z = z + o.to_target[..., 2]
+    top = z[..., None] + o.ob_above  # (..., L) m, obstacle heights
+    centres = _unit(o.ob_to_surface) * (o.ob_surface + o.ob_radius)[..., None]  # (..., L, 2)
+    grown = o.ob_radius + c.obstacle_margin
+
+    # 1. Altitude: cruise, descend near the target, climb over low obstacles in the way.
+    z_max = params.ceiling - c.ceiling_margin
+    z_des = jnp.where(dist_h < c.descent_distance, target_z,
+                      jnp.maximum(target_z, c.cruise_altitude))
+    along = _ray_hits(goal_dir[..., None, :], centres, grown, c.lookahead)[..., 0, :]  # (..., L)
+    in_way = o.ob_visible & (along < jnp.minimum(dist_h[..., None], c.lookahead))
+    overfly = in_way & (top + c.clearance <= z_max)
+    z_des = jnp.maximum(z_des, jnp.max(jnp.where(overfly, top + c.clearance, 0.0), -1,
+                                       initial=0.0))
+    z_des = jnp.clip(z_des, c.altitude_floor, z_max)
+
+    # 2. Heading: the best ray of a fan around the target direction.
+    reach_time = jnp.maximum(o.ob_surface, 0.0) / jnp.maximum(speed_h, 3.0)[..., None]
+    z_reach = z[..., None] + jnp.minimum(jnp.maximum(z_des - z, 0.0)[..., None],
+                                         0.7 * params.max_speed_v * reach_time)
+    blocking = o.ob_visible & (top > z_reach - c.clearance)
+    angles = 2.0 * jnp.pi * jnp.arange(c.num_headings) / c.num_headings
+    rot = jnp.stack([jnp.cos(angles), jnp.sin(angles)], -1)  # (D, 2) offsets from the goal
+    rays = goal_dir[..., None, :] * rot[:, :1] + _perp(goal_dir)[..., None, :] * rot[:, 1:]
+    hits = jnp.where(blocking[..., None, :], _ray_hits(rays, centres, grown, c.lookahead),
+                     c.lookahead)
+    free = jnp.minimum(jnp.min(hits, -1),
+                       _wall_distance(o.pos[..., :2], rays, c.wall_margin,
+                                      params.arena_size - c.wall_margin))
+    need = jnp.clip(dist_h, 1.0, c.lookahead)[..., None]
+    score = (c.heading_clear_weight * jnp.minimum(free, need) / need + rot[:, 0]
+             + c.heading_inertia * jnp.einsum("...dk,...k->...d", rays, vel_h)
+             / params.max_speed_h)
+    best = jnp.argmax(score, -1)
+    heading = jnp.take_along_axis(rays, best[..., None, None], -2)[..., 0, :]
+    free_best = jnp.take_along_axis(free, best[..., None], -1)[..., 0]
+    wait = params.max_speed_v * dist_h / jnp.maximum(jnp.abs(target_z - z), 1e-3)
+    wait = jnp.where(dist_h < c.descent_distance, wait, params.max_speed_h)
+    speed = jnp.minimum(jnp.minimum(params.max_speed_h, c.approach_gain * dist_h),
+                        jnp.minimum(jnp.sqrt(2.0 * c.braking_accel * free_best),
+                                    jnp.maximum(wait, 1.0)))
+    v_h = heading * speed[..., None]
+
+    # 3. Safety net against obstacles at the actual altitude, nearest slot last.
+    away = -_unit(o.ob_to_surface)
+    tangent = _perp(away)
+    tangent = tangent * jnp.where(jnp.sum(tangent * v_h[..., None, :], -1) >= 0, 1.0, -1.0
+                                  )[..., None]
+    near = o.ob_visible & (o.ob_above > -c.safety_clearance)
+    closing_limit = jnp.sqrt(2.0 * c.braking_accel * jnp.maximum(o.ob_surface - c.keep_out, 0.0))
+    push = c.obstacle_push * jnp.maximum(0.0, c.keep_out - o.ob_surface)
+    for j in reversed(range(num_obstacles_observed)):
+        closing = -jnp.sum(v_h * away[..., j, :], -1)
+        excess = jnp.where(near[..., j], jnp.maximum(0.0, closing - closing_limit[..., j]), 0.0)
+        radial = excess + jnp.where(near[..., j], push[..., j], 0.0)
+        v_h = v_h + radial[..., None] * away[..., j, :] + excess[..., None] * tangent[..., j, :]
+
+    # 4. Other UAVs.
+    nb_dist = _norm(o.nb_rel_pos)
+    strength = jnp.where(o.nb_visible, c.separation_push
+                         * jnp.maximum(0.0, c.separation_distance - nb_dist), 0.0)
+    repel = jnp.sum(-o.nb_rel_pos / nb_dist[..., None] * strength[..., None], -2)  # (..., 3)
+    v_h = v_h + repel[..., :2]
+    v_h = v_h * jnp.minimum(1.0, params.max_speed_h / _norm(v_h))[..., None]
+    v_z = c.climb_gain * (z_des - z) + repel[..., 2]
+    v_z = jnp.where(z < c.altitude_floor, params.max_speed_v, v_z)
+    v_z = jnp.clip(v_z, -params.max_speed_v, params.max_speed_v)
+
+    # 5. Velocity loop.
+    v_des = jnp.concatenate([v_h, v_z[..., None]], -1)
+    action = (v_des - o.vel) * c.velocity_gain / (params.max_accel * params.dt)
+    return jnp.clip(action, -1.0, 1.0)
+
+
+def random_action(key: jax.Array, obs: jax.Array) -> jax.Array:
+    """Uniform random actions (N, 3) in [-1, 1] for obs (N, obs_size)."""
+    return jax.random.uniform(key, (*obs.shape[:-1], 3), minval=-1.0, maxval=1.0)

@@ -1,0 +1,316 @@
+"""Typed, frozen training configuration: defaults, TOML files, `key=value` overrides, validation.
+
+Every key is a field below; `env.<name>` keys set the environment (shape integers and any
+scalar or tuple field of `EnvParams`). All problems are collected and reported together, each
+naming its key and what is allowed, before anything is compiled.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import json
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from jaxuav.env.types import EnvParams
+
+ENV_SHAPE_KEYS = ("num_uavs", "num_obstacles", "grid_size", "num_neighbours",
+                  "num_obstacles_observed", "patch_half")
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """The environment: array shapes (ints) and physical parameters (see `EnvParams`)."""
+
+    num_uavs: int = 4
+    num_obstacles: int = 8
+    grid_size: int = 20
+    num_neighbours: int = 3
+    num_obstacles_observed: int = 3
+    patch_half: int = 2
+    # EnvParams overrides, e.g. {"max_steps": 100, "reward_weights": [1, 1, 0]}.
+    params: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Config:
+    """One training run. Defaults: the paper's Table 1 where it gives a value (see configs/)."""
+
+    # Run.
+    seed: int = 0
+    num_seeds: int = 1  # independent seeds trained in one program
+    seed_mode: Literal["auto", "vmap", "map"] = "auto"  # auto: map on CPU, vmap on GPU
+    total_timesteps: int = 2_000_000  # env steps per seed (one env step moves all UAVs)
+    num_envs: int = 16  # rollout threads
+    num_steps: int = 200  # rollout length per update (steps per env)
+
+    # Networks (paper Fig. 4, Table 1).
+    critic: Literal["centralised", "local"] = "centralised"
+    rnn: Literal["both", "actor", "critic", "none"] = "both"
+    cell: Literal["lstm", "gru"] = "lstm"
+    fc_size: int = 128
+    rnn_size: int = 64
+    activation: Literal["relu", "tanh"] = "relu"
+    init_log_std: float = -0.5
+
+    # PPO.
+    lr: float = 5e-4
+    anneal_lr: bool = True
+    update_epochs: int = 4
+    num_minibatches: int = 4  # minibatches of whole env sequences (never split in time)
+    gamma: float = 0.99  # discount
+    gae_lambda: float = 0.95
+    clip_eps: float = 0.2  # policy ratio clip (tau in eq. 5)
+    value_clip_eps: float = 0.2  # value clip (epsilon in eq. 6)
+    ent_coef: float = 0.01  # sigma in eq. 5
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    normalize_advantages: bool = True
+
+    # Host loop.
+    updates_per_chunk: int = 25  # updates per compiled call between progress/log/checkpoints
+    checkpoint_every: int = 100  # updates between checkpoints (and always at the end)
+    keep_checkpoints: int = 3
+
+    env: EnvConfig = field(default_factory=EnvConfig)
+
+    # ------------------------------------------------------------------------- derived sizes
+    @property
+    def num_updates(self) -> int:
+        return self.total_timesteps // (self.num_envs * self.num_steps)
+
+    @property
+    def env_steps_per_update(self) -> int:
+        return self.num_envs * self.num_steps
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def env_params(self) -> EnvParams:
+        """EnvParams with this config's overrides (lists become tuples or arrays)."""
+        import jax.numpy as jnp
+
+        values = {}
+        for k, v in self.env.params.items():
+            default = getattr(EnvParams(), k)
+            values[k] = jnp.asarray(v, jnp.float32) if hasattr(default, "shape") else (
+                tuple(float(x) for x in v) if isinstance(default, tuple) else v)
+        return EnvParams(**values)
+
+
+class ConfigError(ValueError):
+    """Raised with every problem found in a configuration, one per line."""
+
+    def __init__(self, problems: list[str]):
+        self.problems = problems
+        super().__init__("invalid configuration:\n  - " + "\n  - ".join(problems))
+
+
+# ------------------------------------------------------------------------------ key handling
+def _fields(cls) -> dict[str, Any]:
+    hints = typing.get_type_hints(cls)
+    return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
+
+
+def _param_fields() -> dict[str, Any]:
+    return {f.name: getattr(EnvParams(), f.name) for f in dataclasses.fields(EnvParams)}
+
+
+def all_keys() -> list[str]:
+    top = [k for k in _fields(Config) if k != "env"]
+    env = [f"env.{k}" for k in ENV_SHAPE_KEYS] + [f"env.{k}" for k in _param_fields()]
+    return top + env
+
+
+def _unknown(key: str) -> str:
+    close = difflib.get_close_matches(key, all_keys(), n=1, cutoff=0.6)
+    hint = f"; did you mean '{close[0]}'?" if close else "; run with --help-config to list keys"
+    return f"{key}: unknown key{hint}"
+
+
+def _check_type(key: str, value: Any, hint: Any) -> tuple[Any, str | None]:
+    """Coerce `value` to the field type `hint`; return (value, problem or None)."""
+    origin = typing.get_origin(hint)
+    if origin is Literal:
+        allowed = typing.get_args(hint)
+        if value not in allowed:
+            return value, f"{key}: {value!r} is not allowed; choose one of {', '.join(allowed)}"
+        return value, None
+    if hint is bool:
+        if isinstance(value, bool):
+            return value, None
+        return value, f"{key}: expected true or false, got {value!r}"
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            if isinstance(value, float) and value.is_integer():
+                return int(value), None
+            return value, f"{key}: expected an integer, got {value!r}"
+        return value, None
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            return value, f"{key}: expected a number, got {value!r}"
+        return float(value), None
+    return value, None
+
+
+def _parse_override(text: str) -> tuple[str, Any]:
+    if "=" not in text:
+        raise ConfigError([f"{text}: overrides are key=value (e.g. lr=3e-4 env.num_uavs=8)"])
+    key, raw = text.split("=", 1)
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw  # a bare word, e.g. critic=local
+    return key.strip(), value
+
+
+def _flatten(tree: dict, prefix: str = "") -> dict[str, Any]:
+    out = {}
+    for k, v in tree.items():
+        if isinstance(v, dict) and not (prefix == "env." and k == "params"):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def build(values: dict[str, Any]) -> Config:
+    """Config from flat `{"lr": 1e-3, "env.num_uavs": 8, ...}`; raises ConfigError."""
+    problems: list[str] = []
+    top_fields, env_fields, param_defaults = _fields(Config), _fields(EnvConfig), _param_fields()
+    top, env, params = {}, {}, {}
+    for key, value in values.items():
+        if key.startswith("env."):
+            name = key[4:]
+            if name == "params" and isinstance(value, dict):  # a saved config's nested form
+                for pk, pv in value.items():
+                    values_key = f"env.{pk}"
+                    if pk not in param_defaults:
+                        problems.append(_unknown(values_key))
+                    else:
+                        params[pk] = pv
+            elif name in ENV_SHAPE_KEYS:
+                value, problem = _check_type(key, value, env_fields[name])
+                if problem:
+                    problems.append(problem)
+                else:
+                    env[name] = value
+            elif name in param_defaults:
+                params[name] = value
+            else:
+                problems.append(_unknown(key))
+        elif key in top_fields and key != "env":
+            value, problem = _check_type(key, value, top_fields[key])
+            if problem:
+                problems.append(problem)
+            else:
+                top[key] = value
+        else:
+            problems.append(_unknown(key))
+    param_problems = _check_params(params, param_defaults)
+    problems += param_problems
+    if param_problems:  # keep only well-typed params so the range checks can still run
+        params = {k: v for k, v in params.items() if not _check_params({k: v}, param_defaults)}
+    # Ill-typed values were dropped above, so the range checks see the rest and every
+    # problem is reported in one go.
+    config = Config(**top, env=EnvConfig(**env, params=params))
+    problems += validate(config)
+    if problems:
+        raise ConfigError(problems)
+    return config
+
+
+def _check_params(params: dict, defaults: dict) -> list[str]:
+    problems = []
+    for name, value in params.items():
+        key, default = f"env.{name}", defaults[name]
+        if isinstance(default, tuple) or hasattr(default, "shape"):
+            size = len(default) if isinstance(default, tuple) else default.shape[0]
+            ok = isinstance(value, (list, tuple)) and len(value) == size and all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) for x in value)
+            if not ok:
+                problems.append(f"{key}: expected a list of {size} numbers, got {value!r}")
+        elif isinstance(default, int):
+            if isinstance(value, bool) or not isinstance(value, int):
+                problems.append(f"{key}: expected an integer, got {value!r}")
+        elif isinstance(value, bool) or not isinstance(value, (int, float)):
+            problems.append(f"{key}: expected a number, got {value!r}")
+    return problems
+
+
+def validate(c: Config) -> list[str]:
+    """Range and consistency checks; every problem names its key."""
+    p = []
+
+    def need(ok: bool, msg: str):
+        if not ok:
+            p.append(msg)
+
+    for key in ("num_envs", "num_steps", "num_seeds", "update_epochs", "num_minibatches",
+                "fc_size", "rnn_size", "updates_per_chunk", "checkpoint_every",
+                "keep_checkpoints", "total_timesteps"):
+        need(getattr(c, key) >= 1, f"{key}: must be >= 1, got {getattr(c, key)}")
+    need(c.seed >= 0, f"seed: must be >= 0, got {c.seed}")
+    need(c.lr > 0, f"lr: must be > 0, got {c.lr}")
+    need(0 < c.gamma <= 1, f"gamma: the discount must be in (0, 1], got {c.gamma}")
+    need(0 <= c.gae_lambda <= 1, f"gae_lambda: must be in [0, 1], got {c.gae_lambda}")
+    need(c.clip_eps > 0, f"clip_eps: must be > 0, got {c.clip_eps}")
+    need(c.value_clip_eps > 0, f"value_clip_eps: must be > 0, got {c.value_clip_eps}")
+    need(c.ent_coef >= 0, f"ent_coef: must be >= 0, got {c.ent_coef}")
+    need(c.vf_coef > 0, f"vf_coef: must be > 0, got {c.vf_coef}")
+    need(c.max_grad_norm > 0, f"max_grad_norm: must be > 0, got {c.max_grad_norm}")
+    if c.num_envs >= 1 and c.num_minibatches >= 1 and c.num_envs % c.num_minibatches:
+        p.append(f"num_minibatches: {c.num_minibatches} does not divide num_envs={c.num_envs} "
+                 f"(minibatches are whole env sequences); use a divisor of {c.num_envs}")
+    if c.num_envs >= 1 and c.num_steps >= 1 and c.total_timesteps < c.num_envs * c.num_steps:
+        p.append(f"total_timesteps: {c.total_timesteps} is less than one update "
+                 f"(num_envs x num_steps = {c.num_envs * c.num_steps})")
+    e = c.env
+    need(e.num_uavs >= 1, f"env.num_uavs: must be >= 1, got {e.num_uavs}")
+    for key in ("num_obstacles", "num_neighbours", "num_obstacles_observed", "patch_half"):
+        need(getattr(e, key) >= 0, f"env.{key}: must be >= 0, got {getattr(e, key)}")
+    need(e.grid_size >= 1, f"env.grid_size: must be >= 1, got {e.grid_size}")
+    prm = e.params
+    if "max_steps" in prm:
+        need(prm["max_steps"] >= 1, f"env.max_steps: episode length must be >= 1, "
+                                    f"got {prm['max_steps']}")
+    if "reward_weights" in prm and len(prm["reward_weights"]) == 3:
+        w = prm["reward_weights"]
+        need(all(x >= 0 for x in w) and any(x > 0 for x in w),
+             f"env.reward_weights: (alpha, beta, gamma) must be >= 0 and not all zero, got {w}")
+    for key in ("dt", "arena_size", "ceiling", "max_accel", "max_speed_h", "max_speed_v",
+                "sensing_radius", "arrival_radius", "collision_distance", "safe_distance"):
+        if key in prm:
+            need(prm[key] > 0, f"env.{key}: must be > 0, got {prm[key]}")
+    if "wind_std" in prm:
+        need(prm["wind_std"] >= 0, f"env.wind_std: must be >= 0, got {prm['wind_std']}")
+    return p
+
+
+# ------------------------------------------------------------------------------ entry points
+def load(path: str | Path | None = None, overrides: list[str] | tuple = ()) -> Config:
+    """Defaults, then the TOML (or saved JSON) file at `path`, then `key=value` overrides."""
+    values: dict[str, Any] = {}
+    if path is not None:
+        path = Path(path)
+        if not path.exists():
+            raise ConfigError([f"--config: file {path} does not exist"])
+        text = path.read_text()
+        try:
+            tree = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
+        except (tomllib.TOMLDecodeError, json.JSONDecodeError) as err:
+            raise ConfigError([f"--config: {path} is not valid {path.suffix[1:]}: {err}"])
+        values.update(_flatten(tree))
+    for text in overrides:
+        key, value = _parse_override(text)
+        values[key] = value
+    return build(values)
+
+
+def from_dict(tree: dict) -> Config:
+    """Config from the nested dict of `Config.to_dict()` (e.g. a run's saved config.json)."""
+    return build(_flatten(tree))

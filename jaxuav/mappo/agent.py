@@ -1,0 +1,93 @@
+"""The MAPPO agent: networks built from a config, and the calls shared by rollout and update.
+
+Agents are an axis: observations are (T, E, N, obs_size). The actor runs on every UAV of every
+env as a batch of E N sequences with shared parameters. The centralised critic (CTDE) reads the
+global state once per env, because under the shared team reward its value is the same for all
+UAVs: K = 1 critic sequence per env. The local critic (independent learning, IPPO) reads each
+UAV's own observation: K = N.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import distrax
+import jax
+import jax.numpy as jnp
+
+from jaxuav.config import Config
+from jaxuav.networks import Actor, Critic, initial_hidden
+
+
+class Agent(NamedTuple):
+    actor: Actor
+    critic: Critic
+    actor_cell: str | None
+    critic_cell: str | None
+    rnn_size: int
+    centralised: bool
+    num_uavs: int
+
+    @property
+    def critic_per_env(self) -> int:
+        """K: critic sequences per env."""
+        return 1 if self.centralised else self.num_uavs
+
+    def init_hidden(self, num_envs: int) -> tuple:
+        """(actor hidden for E N sequences, critic hidden for E K sequences), all zeros."""
+        return (initial_hidden(self.actor_cell, num_envs * self.num_uavs, self.rnn_size),
+                initial_hidden(self.critic_cell, num_envs * self.critic_per_env, self.rnn_size))
+
+    def critic_input(self, obs: jax.Array, global_state: jax.Array) -> jax.Array:
+        """(..., E, K, C) critic input from obs (..., E, N, O) and global state (..., E, N, G)."""
+        return global_state[..., :1, :] if self.centralised else obs
+
+    def init_params(self, key: jax.Array, obs_size: int, critic_size: int) -> dict:
+        k_a, k_c = jax.random.split(key)
+        h_a, h_c = self.init_hidden(1)
+        reset = jnp.zeros((1, 1), bool)
+        return {
+            "actor": self.actor.init(k_a, tuple(h[:1] for h in h_a), jnp.zeros((1, 1, obs_size)),
+                                     reset),
+            "critic": self.critic.init(k_c, tuple(h[:1] for h in h_c),
+                                       jnp.zeros((1, 1, critic_size)), reset),
+        }
+
+    def policy(self, params: dict, hidden: tuple, obs: jax.Array, starts: jax.Array):
+        """obs (T, E, N, O), starts (T, E) -> (distribution over (T, E, N, A), new hidden)."""
+        t, e, n = obs.shape[:3]
+        resets = jnp.repeat(starts, n, axis=1)
+        dist, hidden = self.actor.apply(params["actor"], hidden, obs.reshape(t, e * n, -1),
+                                        resets)
+        return _reshape_dist(dist, (t, e, n)), hidden
+
+    def value(self, params: dict, hidden: tuple, critic_obs: jax.Array, starts: jax.Array):
+        """critic_obs (T, E, K, C), starts (T, E) -> (values (T, E, K), new hidden)."""
+        t, e, k = critic_obs.shape[:3]
+        resets = jnp.repeat(starts, k, axis=1)
+        v, hidden = self.critic.apply(params["critic"], hidden,
+                                      critic_obs.reshape(t, e * k, -1), resets)
+        return v.reshape(t, e, k), hidden
+
+
+def _reshape_dist(dist: Any, lead: tuple) -> distrax.MultivariateNormalDiag:
+    mean = dist.loc.reshape(*lead, -1)
+    scale = dist.scale_diag.reshape(*lead, -1)
+    return distrax.MultivariateNormalDiag(mean, scale)
+
+
+def make_agent(config: Config) -> Agent:
+    actor_cell = config.cell if config.rnn in ("both", "actor") else None
+    critic_cell = config.cell if config.rnn in ("both", "critic") else None
+    common = dict(fc_size=config.fc_size, rnn_size=config.rnn_size, activation=config.activation)
+    return Agent(
+        actor=Actor(action_size=3, cell=actor_cell, init_log_std=config.init_log_std, **common),
+        critic=Critic(cell=critic_cell, **common),
+        actor_cell=actor_cell, critic_cell=critic_cell, rnn_size=config.rnn_size,
+        centralised=config.critic == "centralised", num_uavs=config.env.num_uavs)
+
+
+def select_hidden(hidden: tuple, env_idx: jax.Array, per_env: int) -> tuple:
+    """Hidden states (E per_env, H) of the envs env_idx (M,) -> (M per_env, H)."""
+    return tuple(h.reshape(-1, per_env, h.shape[-1])[env_idx].reshape(-1, h.shape[-1])
+                 for h in hidden)

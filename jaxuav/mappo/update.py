@@ -1,0 +1,86 @@
+"""One PPO update: GAE, then epochs x minibatches of whole env sequences."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from jaxuav.config import Config
+from jaxuav.mappo.agent import Agent, select_hidden
+from jaxuav.mappo.gae import compute_gae
+from jaxuav.mappo.losses import actor_loss, critic_loss
+from jaxuav.mappo.rollout import Transition
+
+
+class Batch(NamedTuple):
+    """A rollout ready for training; leading axes (T, E)."""
+
+    tr: Transition
+    advantages: jax.Array  # (T, E, N), per UAV (broadcast from the critic's K)
+    targets: jax.Array  # (T, E, K) value targets
+
+
+def make_batch(tr: Transition, last_value: jax.Array, config: Config) -> Batch:
+    """GAE over the rollout; truncated steps bootstrap from V(final observation)."""
+    next_values = jnp.concatenate([tr.value[1:], last_value[None]], axis=0)
+    next_values = jnp.where(tr.truncated[..., None], tr.final_value, next_values)
+    k = tr.value.shape[-1]
+    rewards = jnp.broadcast_to(tr.reward[..., None], tr.value.shape)
+    term = jnp.broadcast_to(tr.terminated[..., None], tr.value.shape)
+    end = jnp.broadcast_to(tr.episode_end[..., None], tr.value.shape)
+    adv, targets = compute_gae(rewards, tr.value, next_values, term, end, config.gamma,
+                               config.gae_lambda)
+    n = tr.active.shape[-1]
+    adv = jnp.broadcast_to(adv, adv.shape[:-1] + (n,)) if k == 1 else adv
+    if config.normalize_advantages:
+        mask = tr.active.astype(adv.dtype)
+        mean = jnp.sum(adv * mask) / jnp.maximum(mask.sum(), 1.0)
+        std = jnp.sqrt(jnp.sum(((adv - mean) * mask) ** 2) / jnp.maximum(mask.sum(), 1.0))
+        adv = (adv - mean) / (std + 1e-8)
+    return Batch(tr=tr, advantages=adv, targets=targets)
+
+
+def loss_fn(params: dict, agent: Agent, batch: Batch, hidden0: tuple, config: Config):
+    """Total loss of one minibatch of M envs (leading axes (T, M)); hidden0 at rollout start."""
+    tr = batch.tr
+    dist, _ = agent.policy(params, hidden0[0], tr.obs, tr.starts)
+    log_prob = dist.log_prob(tr.action)
+    a_loss, stats = actor_loss(log_prob, tr.log_prob, batch.advantages, dist.entropy(),
+                               tr.active, config.clip_eps, config.ent_coef)
+    values, _ = agent.value(params, hidden0[1], tr.critic_obs, tr.starts)
+    v_loss = critic_loss(values, tr.value, batch.targets, config.value_clip_eps)
+    stats = dict(stats, actor_loss=a_loss, value_loss=v_loss)
+    return a_loss + config.vf_coef * v_loss, stats
+
+
+def ppo_update(agent: Agent, optimizer: optax.GradientTransformation, params: dict,
+               opt_state, batch: Batch, hidden0: tuple, key: jax.Array, config: Config):
+    """Epochs x minibatches; each minibatch is a random subset of whole env sequences (shuffled
+    over envs, never over time), re-run through the recurrent layers from their stored
+    hidden state at the start of the rollout. Returns params, opt_state and per-minibatch
+    statistics of shape (epochs, minibatches)."""
+    num_envs = batch.tr.reward.shape[1]
+    per_mb = num_envs // config.num_minibatches
+    grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
+
+    def minibatch(state, env_idx):
+        params, opt_state = state
+        mb = jax.tree.map(lambda x: x[:, env_idx], batch)
+        h0 = (select_hidden(hidden0[0], env_idx, agent.num_uavs),
+              select_hidden(hidden0[1], env_idx, agent.critic_per_env))
+        (_, stats), grads = grad_fn(params, agent, mb, h0, config)
+        updates, opt_state = optimizer.update(grads, opt_state, params)
+        params = optax.apply_updates(params, updates)
+        stats["grad_norm"] = optax.global_norm(grads)
+        return (params, opt_state), stats
+
+    def epoch(state, key):
+        perm = jax.random.permutation(key, num_envs).reshape(config.num_minibatches, per_mb)
+        return jax.lax.scan(minibatch, state, perm)
+
+    (params, opt_state), stats = jax.lax.scan(
+        epoch, (params, opt_state), jax.random.split(key, config.update_epochs))
+    return params, opt_state, stats

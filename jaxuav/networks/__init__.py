@@ -1,0 +1,6 @@
+"""Flax actor and critic with an optional LSTM/GRU core."""
+
+from jaxuav.networks.actor_critic import Actor, Critic
+from jaxuav.networks.recurrent import RecurrentCore, initial_hidden
+
+__all__ = ["Actor", "Critic", "RecurrentCore", "initial_hidden"]

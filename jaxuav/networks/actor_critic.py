@@ -1,0 +1,77 @@
+"""Actor and critic (paper Fig. 4): FC -> LSTM/GRU (or FC) -> FC -> head, ReLU.
+
+Both take sequences: inputs (T, B, D) with reset flags (T, B), and a hidden state per sequence.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import distrax
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from jaxuav.networks.recurrent import Hidden, RecurrentCore
+
+_ACTIVATIONS = {"relu": nn.relu, "tanh": nn.tanh}
+
+
+class Torso(nn.Module):
+    """FC(fc_size) -> recurrent(rnn_size), or FC(rnn_size) when cell is None -> FC(fc_size)."""
+
+    fc_size: int
+    rnn_size: int
+    cell: Literal["lstm", "gru"] | None
+    activation: str = "relu"
+
+    @nn.compact
+    def __call__(self, hidden: Hidden, x: jax.Array, resets: jax.Array):
+        act = _ACTIVATIONS[self.activation]
+        x = act(nn.Dense(self.fc_size, kernel_init=nn.initializers.orthogonal(2 ** 0.5))(x))
+        if self.cell is None:
+            x = act(nn.Dense(self.rnn_size, kernel_init=nn.initializers.orthogonal(2 ** 0.5))(x))
+        else:
+            x, hidden = RecurrentCore(self.cell, self.rnn_size)(hidden, x, resets)
+        x = act(nn.Dense(self.fc_size, kernel_init=nn.initializers.orthogonal(2 ** 0.5))(x))
+        return x, hidden
+
+
+class Actor(nn.Module):
+    """Gaussian policy over the 3D acceleration command, shared by all UAVs.
+
+    Returns a distrax MultivariateNormalDiag with mean (T, B, A) from the network and a learned,
+    state-independent standard deviation (exp of a parameter vector), and the new hidden state.
+    """
+
+    action_size: int
+    fc_size: int = 128
+    rnn_size: int = 64
+    cell: Literal["lstm", "gru"] | None = "lstm"
+    activation: str = "relu"
+    init_log_std: float = -0.5
+
+    @nn.compact
+    def __call__(self, hidden: Hidden, obs: jax.Array, resets: jax.Array):
+        x, hidden = Torso(self.fc_size, self.rnn_size, self.cell, self.activation)(
+            hidden, obs, resets)
+        mean = nn.Dense(self.action_size, kernel_init=nn.initializers.orthogonal(0.01))(x)
+        log_std = self.param("log_std", nn.initializers.constant(self.init_log_std),
+                             (self.action_size,))
+        return distrax.MultivariateNormalDiag(mean, jnp.exp(log_std) * jnp.ones_like(mean)), hidden
+
+
+class Critic(nn.Module):
+    """State value V (T, B) from the critic's input (global state or own observation)."""
+
+    fc_size: int = 128
+    rnn_size: int = 64
+    cell: Literal["lstm", "gru"] | None = "lstm"
+    activation: str = "relu"
+
+    @nn.compact
+    def __call__(self, hidden: Hidden, x: jax.Array, resets: jax.Array):
+        x, hidden = Torso(self.fc_size, self.rnn_size, self.cell, self.activation)(
+            hidden, x, resets)
+        value = nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0))(x)
+        return value[..., 0], hidden
