@@ -314,3 +314,16 @@ def load(path: str | Path | None = None, overrides: list[str] | tuple = ()) -> C
 def from_dict(tree: dict) -> Config:
     """Config from the nested dict of `Config.to_dict()` (e.g. a run's saved config.json)."""
     return build(_flatten(tree))
+
+
+def describe() -> str:
+    """Every key with its default, for `--help-config`."""
+    defaults = _flatten(Config().to_dict())
+    lines = [f"{k} = {json.dumps(defaults[k])}" for k in all_keys() if k in defaults]
+    params = _param_fields()
+    lines += [f"env.{k} = {json.dumps(_jsonable(v))}  (EnvParams)" for k, v in params.items()]
+    return "\n".join(lines)
+
+
+def _jsonable(v: Any) -> Any:
+    return v.tolist() if hasattr(v, "tolist") else v

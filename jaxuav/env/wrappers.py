@@ -24,7 +24,8 @@ class EpisodeStats:
     @classmethod
     def zero(cls) -> "EpisodeStats":
         return cls(returns=jnp.zeros(()), components=jnp.zeros(3), length=jnp.zeros((), jnp.int32),
-                   crash_causes=jnp.zeros(3, jnp.int32), min_separation=jnp.full((), jnp.inf))
+                   crash_causes=jnp.zeros(3, jnp.int32),
+                   min_separation=jnp.full((), jnp.inf, jnp.float32))
 
 
 @struct.dataclass

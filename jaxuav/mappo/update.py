@@ -74,7 +74,7 @@ def ppo_update(agent: Agent, optimizer: optax.GradientTransformation, params: di
         (_, stats), grads = grad_fn(params, agent, mb, h0, config)
         updates, opt_state = optimizer.update(grads, opt_state, params)
         params = optax.apply_updates(params, updates)
-        stats["grad_norm"] = optax.global_norm(grads)
+        stats["grad_norm"] = optax.tree.norm(grads)
         return (params, opt_state), stats
 
     def epoch(state, key):

@@ -1,0 +1,38 @@
+"""The smoke config end to end through `python -m jaxuav.train`."""
+
+import json
+import subprocess
+import sys
+
+
+def run(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "jaxuav.train", *args], capture_output=True,
+                          text=True, cwd=cwd, timeout=600)
+
+
+def test_smoke_run_writes_every_artefact(tmp_path):
+    out = tmp_path / "run"
+    proc = run("--config", "configs/smoke.toml", "--out", str(out), "--no-progress")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    for name in ("config.json", "metrics.jsonl", "summary.json", "learning_curve.png"):
+        assert (out / name).exists(), name
+    config = json.loads((out / "config.json").read_text())
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    num_updates = config["total_timesteps"] // (config["num_envs"] * config["num_steps"])
+    assert [r["update"] for r in rows] == list(range(1, num_updates + 1))
+    for key in ("return", "r_time", "r_safety", "r_coverage", "success_rate", "crash_rate",
+                "coverage", "actor_loss", "value_loss", "entropy", "approx_kl",
+                "clip_fraction", "steps_per_s"):
+        assert key in rows[0], key
+    assert sorted(int(p.name) for p in (out / "checkpoints").iterdir()
+                  if p.name.isdigit()) == [4, 8]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["updates"] == num_updates
+
+
+def test_bad_override_fails_fast_with_the_key(tmp_path):
+    proc = run("--out", str(tmp_path / "x"), "lrr=1e-3", "num_envs=0")
+    assert proc.returncode == 2
+    assert "lrr: unknown key; did you mean 'lr'?" in proc.stderr
+    assert "num_envs: must be >= 1" in proc.stderr
+    assert not (tmp_path / "x").exists()  # nothing written, nothing compiled

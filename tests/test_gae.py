@@ -1,0 +1,82 @@
+"""GAE against a plain NumPy loop, with terminations, truncations and bootstrapping."""
+
+import jax.numpy as jnp
+import numpy as np
+
+from jaxuav.mappo.gae import compute_gae
+from jaxuav.mappo.update import make_batch
+from jaxuav.config import load
+
+
+def numpy_gae(rewards, values, last_value, final_values, terminated, truncated, gamma, lam):
+    """Reference: walk back over time; one env, a truncated step bootstraps from V(final)."""
+    T = len(rewards)
+    adv = np.zeros(T)
+    next_adv = 0.0
+    for t in reversed(range(T)):
+        if terminated[t]:
+            next_v = 0.0
+        elif truncated[t]:
+            next_v = final_values[t]
+        else:
+            next_v = values[t + 1] if t + 1 < T else last_value
+        delta = rewards[t] + gamma * next_v - values[t]
+        if terminated[t] or truncated[t]:
+            next_adv = 0.0
+        adv[t] = delta + gamma * lam * next_adv
+        next_adv = adv[t]
+    return adv, adv + values
+
+
+def test_gae_matches_numpy_loop_with_terminations_and_truncations():
+    rng = np.random.default_rng(0)
+    T, E = 37, 5
+    rewards = rng.normal(size=(T, E))
+    values = rng.normal(size=(T, E))
+    final_values = rng.normal(size=(T, E))
+    last_value = rng.normal(size=E)
+    terminated = rng.random((T, E)) < 0.1
+    truncated = (rng.random((T, E)) < 0.1) & ~terminated
+    gamma, lam = 0.97, 0.9
+    next_values = np.concatenate([values[1:], last_value[None]], 0)
+    next_values = np.where(truncated, final_values, next_values)
+    adv, ret = compute_gae(jnp.asarray(rewards), jnp.asarray(values), jnp.asarray(next_values),
+                           jnp.asarray(terminated), jnp.asarray(terminated | truncated),
+                           gamma, lam)
+    for e in range(E):
+        ref_adv, ref_ret = numpy_gae(rewards[:, e], values[:, e], last_value[e],
+                                     final_values[:, e], terminated[:, e], truncated[:, e],
+                                     gamma, lam)
+        np.testing.assert_allclose(np.asarray(adv[:, e]), ref_adv, rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(np.asarray(ret[:, e]), ref_ret, rtol=1e-4, atol=1e-5)
+
+
+def test_truncation_bootstraps_and_termination_does_not():
+    # One step, value 0: the advantage is r + gamma * V(next) exactly.
+    r, v = jnp.ones((1, 1)), jnp.zeros((1, 1))
+    nv = jnp.full((1, 1), 10.0)
+    adv_trunc, _ = compute_gae(r, v, nv, jnp.zeros((1, 1), bool), jnp.ones((1, 1), bool), 0.5, 1.0)
+    adv_term, _ = compute_gae(r, v, nv, jnp.ones((1, 1), bool), jnp.ones((1, 1), bool), 0.5, 1.0)
+    assert float(adv_trunc[0, 0]) == 6.0
+    assert float(adv_term[0, 0]) == 1.0
+
+
+class _Tr:
+    """The fields of a Transition that make_batch reads."""
+
+    def __init__(self, **kw):
+        self.__dict__.update(kw)
+
+
+def test_make_batch_uses_final_value_only_where_truncated():
+    T, E, N = 4, 1, 2
+    config = load(None, ["normalize_advantages=false", "gamma=1.0", "gae_lambda=1.0"])
+    tr = _Tr(value=jnp.zeros((T, E, 1)), reward=jnp.zeros((T, E)),
+             truncated=jnp.array([False, True, False, False])[:, None],
+             terminated=jnp.zeros((T, E), bool),
+             episode_end=jnp.array([False, True, False, False])[:, None],
+             final_value=jnp.full((T, E, 1), 7.0), active=jnp.ones((T, E, N), bool))
+    batch = make_batch(tr, jnp.full((E, 1), 3.0), config)
+    # Steps 0-1 belong to the truncated episode (bootstrap 7), steps 2-3 to the next (last 3).
+    np.testing.assert_allclose(np.asarray(batch.advantages[:, 0, 0]), [7, 7, 3, 3])
+    assert batch.advantages.shape == (T, E, N)

@@ -1,0 +1,120 @@
+"""Trainer correctness: PPO ratio, recurrent resets, critic inputs, compile-once, determinism."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxuav.config import load
+from jaxuav.networks import RecurrentCore, initial_hidden
+from jaxuav.train import Trainer, make_train
+
+SMOKE = "configs/smoke.toml"
+
+
+def smoke(*overrides):
+    return load(SMOKE, list(overrides))
+
+
+@pytest.mark.parametrize("cell", ["lstm", "gru"])
+@pytest.mark.parametrize("rnn", ["both", "none"])
+def test_ppo_ratio_is_one_on_first_minibatch_across_episode_boundaries(cell, rnn):
+    # Episodes of 15 steps inside 64-step rollouts: several resets per sequence, and the
+    # second update starts mid-episode from carried hidden states.
+    config = smoke(f"cell={cell}", f"rnn={rnn}", "env.max_steps=15", "total_timesteps=512")
+    trainer = Trainer(config)
+    state, metrics = jax.jit(trainer.run, static_argnums=1)(trainer.init(jax.random.key(0)), 2)
+    assert float(metrics["episodes"].min()) >= 4  # boundaries really are inside the rollouts
+    np.testing.assert_array_less(np.asarray(metrics["first_ratio_deviation"]), 1e-5)
+    # ...and training then moves the policy (so the check above is not vacuous).
+    assert float(metrics["approx_kl"].max()) > 0
+
+
+@pytest.mark.parametrize("cell", ["lstm", "gru"])
+def test_hidden_state_after_reset_equals_initial(cell):
+    core = RecurrentCore(cell, 8)
+    T, B, D, k = 12, 3, 5, 7
+    xs = jax.random.normal(jax.random.key(0), (T, B, D))
+    h0 = tuple(jax.random.normal(jax.random.key(i + 1), (B, 8)) for i in range(
+        len(initial_hidden(cell, B, 8))))
+    params = core.init(jax.random.key(9), h0, xs, jnp.zeros((T, B), bool))
+    resets = jnp.zeros((T, B), bool).at[k, 1].set(True)
+    out, _ = core.apply(params, h0, xs, resets)
+    fresh, _ = core.apply(params, initial_hidden(cell, B, 8), xs[k:], jnp.zeros((T - k, B), bool))
+    np.testing.assert_allclose(np.asarray(out[k:, 1]), np.asarray(fresh[:, 1]), atol=1e-6)
+    # Sequences without a reset keep their memory of h0.
+    assert not np.allclose(np.asarray(out[k:, 0]), np.asarray(fresh[:, 0]), atol=1e-4)
+
+
+def _value_change(config, perturb_uav):
+    """|change| of every UAV's critic value when UAV `perturb_uav`'s observation changes."""
+    trainer = Trainer(config)
+    state = trainer.init(jax.random.key(0))
+    agent, carry = trainer.agent, state.env
+    env_state = jax.tree.map(lambda x: x[0], carry.env_state)
+    obs = carry.obs[0]
+    gs = trainer.env.global_state(env_state, trainer.env_params)
+    obs2 = obs.at[perturb_uav].add(0.5)
+    # Rebuild the global state from the perturbed observation (same layout as the env's).
+    o_size = trainer.raw_env.obs_size
+    gs2 = gs.reshape(gs.shape[0], -1)
+    joint = gs2[:, : trainer.raw_env.num_uavs * (o_size + 2)].reshape(gs.shape[0], -1, o_size + 2)
+    joint = joint.at[:, perturb_uav, :o_size].set(obs2[perturb_uav])
+    gs2 = jnp.concatenate([joint.reshape(gs.shape[0], -1),
+                           gs2[:, trainer.raw_env.num_uavs * (o_size + 2):]], -1)
+
+    def values(o, g):
+        x = agent.critic_input(o[None, None], g[None, None])
+        h = tuple(h[: x.shape[2]] for h in agent.init_hidden(1)[1])
+        v, _ = agent.value(state.params, h, x, jnp.ones((1, 1), bool))
+        return np.asarray(v[0, 0])
+
+    return np.abs(values(obs2, gs2) - values(obs, gs))
+
+
+def test_centralised_critic_sees_every_uav_and_local_critic_only_its_own():
+    central = _value_change(smoke("critic=centralised", "env.num_uavs=3"), perturb_uav=2)
+    assert central.shape == (1,) and central[0] > 0  # one value per env, moved by UAV 2
+    local = _value_change(smoke("critic=local", "env.num_uavs=3"), perturb_uav=2)
+    assert local.shape == (3,)
+    assert local[2] > 0 and local[0] == 0 and local[1] == 0
+
+
+def test_train_compiles_once_for_many_updates():
+    config = smoke("total_timesteps=1024")
+    trainer = Trainer(config)
+    traces = {"n": 0}
+    update = trainer.update
+
+    def counted(state):
+        traces["n"] += 1
+        return update(state)
+
+    trainer.update = counted
+    run = jax.jit(trainer.run, static_argnums=1)
+    state = trainer.init(jax.random.key(0))
+    state, _ = run(state, 3)
+    state, _ = run(state, 3)
+    assert traces["n"] == 1
+    assert int(state.update) == 6
+
+
+def test_same_seed_same_parameters_different_seed_differs():
+    config = smoke("total_timesteps=512")
+    train = jax.jit(make_train(config))
+    a, b, c = (train(jax.random.key(s))[0].params for s in (0, 0, 1))
+    same = jax.tree.leaves(jax.tree.map(lambda x, y: bool(jnp.array_equal(x, y)), a, b))
+    diff = jax.tree.leaves(jax.tree.map(lambda x, y: bool(jnp.array_equal(x, y)), a, c))
+    assert all(same)
+    assert not all(diff)
+
+
+def test_vmapped_seeds_run_in_one_program():
+    config = smoke("total_timesteps=512")
+    keys = jnp.stack([jax.random.key(0), jax.random.key(1)])
+    state, metrics = jax.jit(jax.vmap(make_train(config)))(keys)
+    assert metrics["return"].shape == (2, config.num_updates)
+    single, _ = jax.jit(make_train(config))(jax.random.key(1))
+    np.testing.assert_allclose(
+        np.asarray(jax.tree.leaves(state.params)[0][1]),
+        np.asarray(jax.tree.leaves(single.params)[0]), rtol=1e-4, atol=1e-5)
