@@ -25,18 +25,40 @@ class CheckpointError(RuntimeError):
     """A checkpoint is missing, damaged, or does not belong to this run's config."""
 
 
-def _to_saveable(state: Any) -> Any:
-    """PRNG key arrays become their raw uint32 key data (orbax stores plain arrays)."""
-    return state.replace(key=jax.random.key_data(state.key))
+def _name(path) -> str:
+    parts = []
+    for entry in path:
+        for attr in ("key", "name", "idx"):
+            if hasattr(entry, attr):
+                parts.append(str(getattr(entry, attr)))
+                break
+    return ".".join(parts)
 
 
-def _from_saveable(state: Any) -> Any:
+def _to_saveable(state: Any) -> dict[str, jax.Array]:
+    """A flat {leaf name: array} dict of the state; PRNG keys become raw uint32 key data.
+
+    Zero-size leaves (e.g. obstacles of a scenario without any) are left out: orbax cannot
+    store them, and the template restores them.
+    """
+    state = state.replace(key=jax.random.key_data(state.key))
+    flat = jax.tree_util.tree_flatten_with_path(state)[0]
+    return {_name(p): x for p, x in flat if x.size > 0}
+
+
+def _from_saveable(arrays: dict[str, jax.Array], template: Any) -> Any:
+    template = template.replace(key=jax.random.key_data(template.key))
+    flat, treedef = jax.tree_util.tree_flatten_with_path(template)
+    leaves = [arrays[_name(p)] if x.size > 0 else x for p, x in flat]
+    state = jax.tree_util.tree_unflatten(treedef, leaves)
     return state.replace(key=jax.random.wrap_key_data(state.key))
 
 
 def manager(run_dir: str | Path, keep: int) -> ocp.CheckpointManager:
     options = ocp.CheckpointManagerOptions(max_to_keep=keep, create=True)
-    return ocp.CheckpointManager(Path(run_dir).absolute() / "checkpoints", options=options)
+    handlers = {"state": ocp.StandardCheckpointHandler(), "meta": ocp.JsonCheckpointHandler()}
+    return ocp.CheckpointManager(Path(run_dir).absolute() / "checkpoints", options=options,
+                                 item_handlers=handlers)
 
 
 def save(mgr: ocp.CheckpointManager, step: int, state: Any, config_dict: dict) -> None:
@@ -67,24 +89,35 @@ def restore(mgr: ocp.CheckpointManager, step: int, template: Any, config_dict: d
                       if meta.get("config", {}).get(k) != config_dict.get(k))
         raise CheckpointError(f"checkpoint {step}: saved with a different config (differs in: "
                               f"{', '.join(diff)})")
-    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, _to_saveable(template))
+    expected = _to_saveable(template)
+    try:
+        found = read_array_metadata(mgr, step)
+    except Exception as err:
+        raise CheckpointError(f"checkpoint {step}: array metadata unreadable ({err})") from err
+    missing = sorted(set(expected) - set(found))
+    extra = sorted(set(found) - set(expected))
+    wrong = sorted(k for k in set(expected) & set(found)
+                   if tuple(found[k].shape) != tuple(expected[k].shape)
+                   or found[k].dtype != expected[k].dtype)
+    if missing or extra or wrong:
+        details = [f"{label}: {', '.join(keys[:4])}{' ...' if len(keys) > 4 else ''}"
+                   for label, keys in (("missing", missing), ("unexpected", extra),
+                                       ("other shape or dtype", wrong)) if keys]
+        raise CheckpointError(f"checkpoint {step}: does not match this run's state "
+                              f"({'; '.join(details)})")
+    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, expected)
     try:
         restored = mgr.restore(step, args=ocp.args.Composite(
             state=ocp.args.StandardRestore(abstract))).state
     except Exception as err:
-        raise CheckpointError(f"checkpoint {step}: arrays unreadable or of the wrong shape "
+        raise CheckpointError(f"checkpoint {step}: arrays unreadable "
                               f"({type(err).__name__}: {str(err)[:300]})") from err
-    bad = [jax.tree_util.keystr(p) for p, a, b in _zip_with_path(restored, abstract)
-           if a.shape != b.shape or a.dtype != b.dtype]
-    if bad:
-        raise CheckpointError(f"checkpoint {step}: shapes or dtypes differ at {', '.join(bad[:5])}")
-    return _from_saveable(restored)
+    return _from_saveable(restored, template)
 
 
-def _zip_with_path(a: Any, b: Any):
-    flat_a = jax.tree_util.tree_flatten_with_path(a)[0]
-    flat_b = jax.tree.leaves(b)
-    return [(p, x, y) for (p, x), y in zip(flat_a, flat_b)]
+def read_array_metadata(mgr: ocp.CheckpointManager, step: int) -> dict:
+    """{leaf name: metadata with .shape and .dtype} of the arrays saved at `step`."""
+    return dict(mgr.item_metadata(step)["state"])
 
 
 def saved_config(run_dir: str | Path) -> dict:

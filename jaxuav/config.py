@@ -66,7 +66,7 @@ class Config:
     gae_lambda: float = 0.95
     clip_eps: float = 0.2  # policy ratio clip (tau in eq. 5)
     value_clip_eps: float = 0.2  # value clip (epsilon in eq. 6)
-    ent_coef: float = 0.01  # sigma in eq. 5
+    ent_coef: float = 0.0  # sigma in eq. 5 (the paper: 0.1, see configs/paper.toml)
     vf_coef: float = 0.5
     max_grad_norm: float = 0.5
     normalize_advantages: bool = True

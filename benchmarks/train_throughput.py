@@ -1,0 +1,94 @@
+"""Training throughput: compile time and env steps per second of the full update.
+
+One factor at a time around the default run (1 seed, 16 envs, rnn=both, 4 UAVs): seeds
+(1, 4, 16; sequential map, and vmap), envs (16, 64, 256), rnn (both, none), UAVs (2, 4, 8).
+Each case compiles a chunk of updates, runs it once to warm up, then times it (best of
+--repeats). FLOPs per update come from XLA's cost analysis of the compiled chunk, and the
+fraction of --peak-gflops shows how close the program gets to the machine.
+
+    python benchmarks/train_throughput.py [--quick] [--updates 2] [--repeats 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+
+import jax
+
+from jaxuav.config import load
+from jaxuav.runner import make_chunk, seed_keys
+from jaxuav.train import Trainer
+
+BASE = {"num_seeds": 1, "num_envs": 16, "rnn": "both", "env.num_uavs": 4, "seed_mode": "map"}
+
+
+def cases(quick: bool) -> list[dict]:
+    out = [dict(BASE)]
+    seeds = [4] if quick else [4, 16]
+    out += [dict(BASE, num_seeds=s, seed_mode=m) for s in seeds for m in ("map", "vmap")]
+    out += [dict(BASE, num_envs=e) for e in ([64] if quick else [64, 256])]
+    out += [dict(BASE, rnn="none")]
+    out += [dict(BASE, **{"env.num_uavs": n}) for n in ([8] if quick else [2, 8])]
+    return out
+
+
+def measure(case: dict, updates: int, repeats: int) -> dict:
+    overrides = [f"{k}={v}" for k, v in case.items()]
+    config = load(None, overrides + [f"total_timesteps={10**9}"])
+    trainer = Trainer(config)
+    state = jax.jit(jax.vmap(trainer.init))(seed_keys(config))
+    t0 = time.perf_counter()
+    compiled = make_chunk(trainer, config.seed_mode, updates).lower(state).compile()
+    compile_s = time.perf_counter() - t0
+    cost = compiled.cost_analysis()
+    cost = cost[0] if isinstance(cost, (list, tuple)) else cost
+    flops = float(cost.get("flops", 0.0)) if cost else 0.0
+    state, _ = compiled(state)  # warm-up
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        state, metrics = compiled(state)
+        jax.block_until_ready(metrics)
+        best = min(best, time.perf_counter() - t0)
+    steps = updates * config.env_steps_per_update * config.num_seeds
+    return dict(case, compile_s=compile_s, run_s=best, env_steps_per_s=steps / best,
+                env_steps_per_s_per_seed=steps / best / config.num_seeds,
+                gflops_per_s=flops / best / 1e9, flops_per_env_step=flops / steps)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--updates", type=int, default=2, help="updates per timed chunk")
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--quick", action="store_true", help="fewer cases")
+    ap.add_argument("--peak-gflops", type=float, default=120.0,
+                    help="the machine's small-matmul GFLOP/s, for the fraction column")
+    ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results",
+                                                  "train_throughput.json"))
+    args = ap.parse_args()
+    head = (f"{'seeds':>5} {'mode':>5} {'envs':>5} {'rnn':>5} {'uavs':>4} {'compile s':>9} "
+            f"{'steps/s':>9} {'per seed':>9} {'GFLOP/s':>8} {'of peak':>7}")
+    print(head)
+    rows = []
+    for case in cases(args.quick):
+        r = measure(case, args.updates, args.repeats)
+        rows.append(r)
+        print(f"{r['num_seeds']:>5} {r['seed_mode']:>5} {r['num_envs']:>5} {r['rnn']:>5} "
+              f"{r['env.num_uavs']:>4} {r['compile_s']:>9.1f} {r['env_steps_per_s']:>9,.0f} "
+              f"{r['env_steps_per_s_per_seed']:>9,.0f} {r['gflops_per_s']:>8.1f} "
+              f"{r['gflops_per_s'] / args.peak_gflops:>7.0%}", flush=True)
+    machine = {"platform": platform.platform(), "cpu_count": os.cpu_count(),
+               "jax": jax.__version__, "device": str(jax.devices()[0])}
+    os.makedirs(os.path.dirname(args.out), exist_ok=True)
+    with open(args.out, "w") as f:
+        json.dump({"machine": machine, "updates_per_chunk": args.updates, "results": rows}, f,
+                  indent=2)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()

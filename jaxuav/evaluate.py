@@ -1,0 +1,185 @@
+"""Evaluate a trained run: `python -m jaxuav.evaluate RUN_DIR`.
+
+Reloads the run's own config and checkpoint (never the current defaults), rolls out N episodes
+with the policy's mean action and with sampled actions, and the same scenarios (same keys)
+with the reference controller and a random policy, then writes RUN_DIR/eval/metrics.json, a
+picture of a few episodes, and waypoint CSVs, and prints a summary table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+from jax.tree_util import Partial
+
+from jaxuav.baselines import random_action, reference_policy, rollout_episode, rollout_stats
+from jaxuav.config import ConfigError, from_dict
+from jaxuav.policy import PolicyLoadError, initial_actor_hidden, load_policy, make_act
+from jaxuav.train import make_env
+
+SHAPE_KEYS = ("fc_size", "rnn_size", "rnn", "cell", "critic", "activation",
+              "env.num_neighbours", "env.num_obstacles_observed", "env.patch_half")
+
+
+def _learned(act, actor_params, deterministic: bool):
+    """policy_fn(key, obs, carry, done) -> (action, carry) for rollout_stats."""
+    def policy(params, key, obs, hidden, done):
+        if deterministic:
+            return act(params, obs, hidden, done)
+        return act(params, obs, hidden, done, key)
+    return Partial(policy, actor_params)
+
+
+def mean_ci(x: np.ndarray) -> dict:
+    """Mean and 95% normal-approximation confidence interval over episodes."""
+    x = np.asarray(x, np.float64)
+    half = 1.96 * x.std(ddof=1) / np.sqrt(len(x)) if len(x) > 1 else 0.0
+    return {"mean": float(x.mean()), "ci95": [float(x.mean() - half), float(x.mean() + half)]}
+
+
+def summarise(stats: dict, num_uavs: int) -> dict:
+    finite_sep = np.where(np.isfinite(stats["min_separation"]), stats["min_separation"], np.nan)
+    causes = stats["crash_causes"] / num_uavs
+    still = 1.0 - stats["arrivals"] - stats["crashes"]
+    return {
+        "return": mean_ci(stats["return"]),
+        "r_time": mean_ci(stats["components"][:, 0]),
+        "r_safety": mean_ci(stats["components"][:, 1]),
+        "r_coverage": mean_ci(stats["components"][:, 2]),
+        "success_rate": mean_ci(stats["arrivals"]),
+        "team_success_rate": mean_ci(stats["success"]),
+        "crash_rate": mean_ci(stats["crashes"]),
+        "crash_rate_ground": mean_ci(causes[:, 0]),
+        "crash_rate_obstacle": mean_ci(causes[:, 1]),
+        "crash_rate_uav": mean_ci(causes[:, 2]),
+        "still_flying_rate": mean_ci(still),
+        "coverage": mean_ci(stats["coverage"]),
+        "episode_length": mean_ci(stats["length"]),
+        "min_separation_m": float(np.nanmin(finite_sep)) if np.isfinite(finite_sep).any()
+        else None,
+        "episodes": int(len(stats["return"])),
+    }
+
+
+def evaluate(run_dir: str | Path, episodes: int = 1000, step: int | None = None,
+             num_uavs: int | None = None, overrides: list[str] = (), seed: int = 1000,
+             pictures: bool = True) -> dict:
+    """Evaluate and write RUN_DIR/eval/; returns the metrics dict."""
+    run_dir = Path(run_dir)
+    config, actor_params, step = load_policy(run_dir, step)
+    changed = list(overrides) + ([f"env.num_uavs={num_uavs}"] if num_uavs else [])
+    refused = [o.split("=")[0] for o in changed if o.split("=")[0] in SHAPE_KEYS]
+    if refused:
+        raise ConfigError([f"{k}: the checkpoint's networks depend on it, so evaluation cannot "
+                           f"change it (train a new run instead)" for k in refused])
+    if changed:
+        from jaxuav.config import _flatten, build
+        values = _flatten(config.to_dict())
+        for text in changed:
+            key, value = text.split("=", 1)
+            values[key] = json.loads(value) if value[:1] in "[0123456789-." else value
+        config = build(values)
+    env = make_env(config)
+    params = config.env_params()
+    n = config.env.num_uavs
+    act_mean, act_sample = make_act(config, True), make_act(config, False)
+    hidden = initial_actor_hidden(config, n)
+    key = jax.random.key(seed)
+    policies = {
+        "policy_mean": (_learned(act_mean, actor_params, True), hidden),
+        "policy_stochastic": (_learned(act_sample, actor_params, False), hidden),
+        "reference": (reference_policy(env, params), None),
+        "random": (Partial(random_action), None),
+    }
+    results = {}
+    for name, (fn, carry) in policies.items():
+        stats = rollout_stats(env, fn, key, episodes, params, init_carry=carry)
+        results[name] = summarise(stats, n)
+    out = run_dir / "eval"
+    out.mkdir(exist_ok=True)
+    metrics = {"run_dir": str(run_dir), "checkpoint": step, "episodes": episodes, "seed": seed,
+               "num_uavs": n, "trained_num_uavs": from_dict(
+                   json.loads((run_dir / "config.json").read_text())).env.num_uavs,
+               "overrides": changed, "results": results}
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    if pictures:
+        _pictures(env, params, policies["policy_mean"], out, seed)
+    return metrics
+
+
+def _pictures(env, params, policy, out: Path, seed: int, count: int = 3) -> None:
+    from jaxuav.plotting import plot_episode
+
+    fn, carry = policy
+    (out / "waypoints").mkdir(exist_ok=True)
+    for k in range(count):
+        traj, state = rollout_episode(env, fn, jax.random.key(seed + k), params,
+                                      init_carry=carry)
+        arrived, crashed = int(np.sum(state.arrived)), int(np.sum(state.crashed))
+        title = (f"learned policy (mean action), episode {k}: {arrived}/{env.num_uavs} arrived, "
+                 f"{crashed} crashed, coverage {float(np.mean(state.covered)):.0%}")
+        plot_episode(traj, state, params, out / f"trajectories_{k}.png", title=title)
+        write_waypoints(traj, params, out / "waypoints" / f"episode_{k}.csv")
+
+
+def write_waypoints(traj: dict, params, path: Path) -> None:
+    """One row per UAV and time step: t (s), uav, x, y, z (m), vx, vy, vz (m/s), status."""
+    pos = np.asarray(traj["pos"])
+    dt = float(params.dt)
+    vel = np.concatenate([np.diff(pos, axis=0) / dt, np.zeros((1,) + pos.shape[1:])], 0)
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["t_s", "uav", "x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps", "status"])
+        for t in range(pos.shape[0]):
+            for i in range(pos.shape[1]):
+                status = ("crashed" if traj["crashed"][t, i] else
+                          "arrived" if traj["arrived"][t, i] else "flying")
+                w.writerow([f"{t * dt:.2f}", i, *(f"{v:.3f}" for v in pos[t, i]),
+                            *(f"{v:.3f}" for v in vel[t, i]), status])
+
+
+def format_table(metrics: dict) -> str:
+    rows = [f"{'policy':<18} {'at target':>10} {'team':>6} {'crashed':>8} {'coverage':>9} "
+            f"{'return':>16} {'length':>7}"]
+    for name, r in metrics["results"].items():
+        ret = r["return"]
+        half = (ret["ci95"][1] - ret["ci95"][0]) / 2
+        rows.append(f"{name:<18} {r['success_rate']['mean']:>10.1%} "
+                    f"{r['team_success_rate']['mean']:>6.1%} {r['crash_rate']['mean']:>8.1%} "
+                    f"{r['coverage']['mean']:>9.1%} {ret['mean']:>+9.3f} ± {half:.3f} "
+                    f"{r['episode_length']['mean']:>7.1f}")
+    return "\n".join(rows)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m jaxuav.evaluate", description=__doc__.split(
+        "\n")[0])
+    ap.add_argument("run_dir")
+    ap.add_argument("--checkpoint", type=int, help="checkpoint step (default: latest)")
+    ap.add_argument("--episodes", type=int, default=1000)
+    ap.add_argument("--num-uavs", type=int, help="evaluate with another number of UAVs")
+    ap.add_argument("--seed", type=int, default=1000, help="seed of the evaluation scenarios")
+    ap.add_argument("--no-pictures", action="store_true")
+    ap.add_argument("overrides", nargs="*", help="env.key=value changes, recorded in metrics")
+    args = ap.parse_args(argv)
+    try:
+        metrics = evaluate(args.run_dir, args.episodes, args.checkpoint, args.num_uavs,
+                           args.overrides, args.seed, not args.no_pictures)
+    except (PolicyLoadError, ConfigError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(f"{metrics['episodes']} episodes, {metrics['num_uavs']} UAVs (trained with "
+          f"{metrics['trained_num_uavs']}), checkpoint {metrics['checkpoint']}")
+    print(format_table(metrics))
+    print(f"wrote {Path(args.run_dir) / 'eval'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
