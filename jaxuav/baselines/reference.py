@@ -5,42 +5,54 @@ pick a free heading toward the target by casting rays against the visible obstac
 the low ones, keep away from the other UAVs, and track the resulting desired velocity with a
 proportional velocity loop. It is the yardstick a learned policy should approach.
 
-Rule, per UAV, in SI units (m, m/s, m/s^2), with the constants of `ReferenceConfig`:
-  1. Altitude. The desired altitude is the cruise altitude (at least the camera footprint's cap,
-     for full coverage) while far from the target, the target's altitude within
-     descent_distance of it (horizontally), and at least `clearance` above the top of any
-     obstacle that blocks the straight line to the target within lookahead and can be
-     overflown (top + clearance below the ceiling margin). Vertical speed: climb_gain * error,
-     at most v_v; below the altitude floor, full climb.
-  2. Heading. An obstacle matters if its top is above the altitude the UAV will have reached
-     when it gets there, minus `clearance` (a UAV above a low obstacle is safe). Each of
-     num_headings horizontal directions (a fan that contains the exact target direction) is cast
-     as a ray against the matters-obstacles grown by obstacle_margin and against the arena's
-     side walls moved in by wall_margin; f = free distance along it, capped at lookahead.
-     score = heading_clear_weight * min(f, need) / need + cos(angle to target)
-             + heading_inertia * (speed_h / v_h) cos(angle to current velocity),
-     need = min(horizontal distance to target, lookahead). The best heading is flown at
-     min(v_h, approach_gain * distance, sqrt(2 braking_accel f)), a speed from which the UAV can
-     stop within the free distance; near the target the horizontal speed also waits for the
-     descent (at most v_v * horizontal distance / height error).
-  3. Safety net on the actual altitude: for each obstacle whose top is less than
-     safety_clearance below the UAV, the speed toward its surface is capped at
-     sqrt(2 braking_accel (s - keep_out)) (s the distance to the surface) and the removed speed
-     turned along the surface; inside keep_out a radial push obstacle_push (s_keep - s) is added.
-  4. Other UAVs: a push separation_push * (separation_distance - d) away from each visible UAV
+Rule, per UAV, in SI units (m, m/s, m/s^2), with the constants of `ReferenceConfig`
+(v_h = 12 m/s and v_v = 4 m/s are the env's speed limits; obstacle slots give each cylinder's
+centre, radius and height relative to the UAV):
+  1. Altitude. The desired altitude z_des is the cruise altitude (above the camera footprint's
+     cap, so full coverage, and above many obstacles) while far from the target, the target's
+     altitude within descent_distance of it (horizontally), and at least top + clearance for
+     an obstacle the UAV is over or that blocks the straight line to the target, if that is
+     below the ceiling minus ceiling_margin. Vertical speed: climb_gain * (z_des - z), at most
+     v_v; full climb below altitude_floor.
+  2. Heading. The altitude at which the UAV reaches an obstacle is predicted from z_des,
+     climbing at planned_climb * v_v (sinking at v_v); the obstacle blocks if its top is above
+     that altitude minus clearance / 2. Each of num_headings horizontal rays (a fan that
+     contains the exact target direction) is cast against the blocking cylinders grown by
+     obstacle_margin and the side walls moved in by wall_margin: f = free distance, at most
+     lookahead. The UAV takes the ray with the best
+         score = heading_clear_weight * min(f, need) / need + cos(angle to target)
+                 + heading_inertia * cos(angle to current velocity) * speed_h / v_h,
+     need = min(horizontal distance to target, lookahead), at the speed
+         min(v_h, approach_gain * d_h, sqrt(2 braking_accel min(f, f_now)), blind, descent)
+     where f_now is the free distance along the current velocity (the turn takes time),
+     blind = max(sqrt(2 braking_accel (s_L - obstacle_margin)), crawl_speed), since an
+     obstacle outside the L slots is at least as far as the last slot's surface s_L, and
+     descent = v_v d_h / |z_target - z| within descent_distance, so the descent keeps up.
+  3. Other UAVs: a push separation_push * (separation_distance - d) away from each visible UAV
      closer than separation_distance (3D).
-  5. Velocity loop: action = (v_des - v) * velocity_gain / (max_accel * dt), clipped to [-1, 1];
+  4. Safety net on the actual altitude, applied last so nothing overrides it: for each obstacle
+     whose top is less than safety_clearance below the UAV, the desired speed toward its
+     surface is capped at sqrt(2 braking_accel (s - keep_out)) (s the distance to the surface)
+     and the removed speed turned along the surface; inside keep_out a radial push
+     obstacle_push (keep_out - s) is added.
+  5. Velocity loop: action = (v_des - v) * velocity_gain / (max_accel * dt), saturated to
+     [-1, 1] (the horizontal part as a vector, so that it keeps its direction);
      velocity_gain = 1 would reach v_des in one step if unclipped (a P loop on the velocity,
      i.e. a PD law on the position around the moving set-point).
+
+Being memoryless, the rule can circle in a dead end between overlapping cylinders; that, not
+crashing, is what most of its rare failures are.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+import functools
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 from flax import struct
+from jax.tree_util import Partial
 
 from jaxuav.env.sensing import NEIGHBOUR_SIZE, OBSTACLE_SIZE, SELF_SIZE
 from jaxuav.env.types import EnvParams
@@ -63,6 +75,7 @@ class ObsView(NamedTuple):
     ob_surface: jax.Array  # (..., L) m, signed horizontal distance to the surface
     ob_above: jax.Array  # (..., L) m, obstacle height minus own altitude
     ob_radius: jax.Array  # (..., L) m
+    ob_centre: jax.Array  # (..., L, 2) m, horizontal position of the axis relative to the UAV
     ob_visible: jax.Array  # (..., L) bool
     coverage_patch: jax.Array  # (..., P * P) 1 = covered or outside the arena
 
@@ -80,6 +93,11 @@ def decode_obs(obs: jax.Array, params: EnvParams, num_neighbours: int,
     nb = obs[..., nb_start:ob_start].reshape(*lead, k, NEIGHBOUR_SIZE)
     ob = obs[..., ob_start:patch_start].reshape(*lead, m, OBSTACLE_SIZE)
     r = params.sensing_radius
+    to_surface, surface = ob[..., 0:2] * r, ob[..., 2] * r
+    # to_surface = (unit vector to the axis) * surface: it points away from the axis when the
+    # UAV is inside the cylinder's footprint (surface < 0, flying over it).
+    to_axis = to_surface / jnp.sqrt(jnp.sum(to_surface ** 2, -1, keepdims=True) + 1e-12) \
+        * jnp.where(surface < 0, -1.0, 1.0)[..., None]
     return ObsView(
         pos=(obs[..., 0:3] + 1.0) * pos_scale,
         vel=obs[..., 3:6] * vel_scale,
@@ -88,10 +106,11 @@ def decode_obs(obs: jax.Array, params: EnvParams, num_neighbours: int,
         nb_rel_pos=nb[..., 0:3] * r,
         nb_rel_vel=nb[..., 3:6] * params.max_speed_h,
         nb_visible=nb[..., 6] > 0.5,
-        ob_to_surface=ob[..., 0:2] * r,
-        ob_surface=ob[..., 2] * r,
+        ob_to_surface=to_surface,
+        ob_surface=surface,
         ob_above=ob[..., 3] * params.ceiling,
         ob_radius=ob[..., 4] * r,
+        ob_centre=to_axis * (surface + ob[..., 4] * r)[..., None],
         ob_visible=ob[..., 5] > 0.5,
         coverage_patch=obs[..., patch_start:],
     )
@@ -101,20 +120,22 @@ def decode_obs(obs: jax.Array, params: EnvParams, num_neighbours: int,
 class ReferenceConfig:
     """Constants of the reference rule (SI units); a pytree, so they can be swept under vmap."""
 
-    cruise_altitude: float = 20.0  # m, above the footprint cap (15 m) for full coverage
+    cruise_altitude: float = 40.0  # m: full camera footprint (cap 15 m), over the low obstacles
     descent_distance: float = 40.0  # m, horizontal distance at which to head for the target's z
     clearance: float = 5.0  # m above an obstacle's top to plan for
     climb_gain: float = 0.5  # 1/s: vertical speed = gain * altitude error, up to v_v
+    planned_climb: float = 0.7  # fraction of v_v counted on when predicting the altitude
     altitude_floor: float = 3.0  # m, full climb below (the targets are at 5 m or more)
     ceiling_margin: float = 3.0  # m kept below the ceiling
     num_headings: int = struct.field(pytree_node=False, default=32)  # rays in the fan
     lookahead: float = 50.0  # m, ray length (the sensing radius)
-    obstacle_margin: float = 5.0  # m added to obstacle radii for the rays
+    obstacle_margin: float = 2.5  # m added to obstacle radii for the rays
     wall_margin: float = 5.0  # m from the side walls for the rays
     heading_clear_weight: float = 3.0  # score of a clear ray relative to facing the target
-    heading_inertia: float = 0.3  # score for keeping the current heading, at full speed
+    heading_inertia: float = 0.6  # score for keeping the current heading, at full speed
     approach_gain: float = 0.6  # 1/s: horizontal speed = gain * distance, up to v_h
     braking_accel: float = 2.0  # m/s^2 assumed for stopping (< max_accel = 4)
+    crawl_speed: float = 4.0  # m/s allowed however close the last obstacle slot is
     safety_clearance: float = 1.5  # m: the safety net acts on obstacles taller than z - this
     keep_out: float = 2.0  # m from an obstacle surface where the radial push starts
     obstacle_push: float = 2.0  # 1/s, radial push per metre inside keep_out
@@ -151,6 +172,13 @@ def _ray_hits(rays: jax.Array, centres: jax.Array, radii: jax.Array, lookahead: 
     return jnp.where(hit, jnp.clip(entry, 0.0, lookahead), lookahead)
 
 
+def _free_distance(rays: jax.Array, centres: jax.Array, radii: jax.Array, blocking: jax.Array,
+                   lookahead: float) -> jax.Array:
+    """(..., D) m free along each ray (..., D, 2) among the blocking (..., L) circles."""
+    hits = jnp.where(blocking[..., None, :], _ray_hits(rays, centres, radii, lookahead), lookahead)
+    return jnp.min(hits, -1, initial=lookahead)
+
+
 def _wall_distance(pos_h: jax.Array, rays: jax.Array, lo: float, hi: jax.Array) -> jax.Array:
     """(..., D) m along each ray (..., D, 2) from pos_h (..., 2) to the square [lo, hi]^2."""
     p = pos_h[..., None, :]
@@ -177,7 +205,7 @@ def reference_action(obs: jax.Array, params: EnvParams, num_neighbours: int = 3,
     goal_dir = _unit(goal_h)
     target_z = z + o.to_target[..., 2]
     top = z[..., None] + o.ob_above  # (..., L) m, obstacle heights
-    centres = _unit(o.ob_to_surface) * (o.ob_surface + o.ob_radius)[..., None]  # (..., L, 2)
+    centres = o.ob_centre
     grown = o.ob_radius + c.obstacle_margin
 
     # 1. Altitude: cruise, descend near the target, climb over low obstacles in the way.
@@ -187,21 +215,20 @@ def reference_action(obs: jax.Array, params: EnvParams, num_neighbours: int = 3,
     along = _ray_hits(goal_dir[..., None, :], centres, grown, c.lookahead)[..., 0, :]  # (..., L)
     in_way = o.ob_visible & (along < jnp.minimum(dist_h[..., None], c.lookahead))
     overfly = in_way & (top + c.clearance <= z_max)
-    z_des = jnp.maximum(z_des, jnp.max(jnp.where(overfly, top + c.clearance, 0.0), -1,
+    over = o.ob_visible & (o.ob_surface < c.obstacle_margin) & (o.ob_above < 0)
+    z_des = jnp.maximum(z_des, jnp.max(jnp.where(overfly | over, top + c.clearance, 0.0), -1,
                                        initial=0.0))
     z_des = jnp.clip(z_des, c.altitude_floor, z_max)
 
     # 2. Heading: the best ray of a fan around the target direction.
     reach_time = jnp.maximum(o.ob_surface, 0.0) / jnp.maximum(speed_h, 3.0)[..., None]
-    z_reach = z[..., None] + jnp.minimum(jnp.maximum(z_des - z, 0.0)[..., None],
-                                         0.7 * params.max_speed_v * reach_time)
-    blocking = o.ob_visible & (top > z_reach - c.clearance)
+    z_reach = z[..., None] + jnp.clip((z_des - z)[..., None], -params.max_speed_v * reach_time,
+                                      c.planned_climb * params.max_speed_v * reach_time)
+    blocking = o.ob_visible & (top > z_reach - 0.5 * c.clearance)
     angles = 2.0 * jnp.pi * jnp.arange(c.num_headings) / c.num_headings
     rot = jnp.stack([jnp.cos(angles), jnp.sin(angles)], -1)  # (D, 2) offsets from the goal
     rays = goal_dir[..., None, :] * rot[:, :1] + _perp(goal_dir)[..., None, :] * rot[:, 1:]
-    hits = jnp.where(blocking[..., None, :], _ray_hits(rays, centres, grown, c.lookahead),
-                     c.lookahead)
-    free = jnp.minimum(jnp.min(hits, -1),
+    free = jnp.minimum(_free_distance(rays, centres, grown, blocking, c.lookahead),
                        _wall_distance(o.pos[..., :2], rays, c.wall_margin,
                                       params.arena_size - c.wall_margin))
     need = jnp.clip(dist_h, 1.0, c.lookahead)[..., None]
@@ -211,15 +238,33 @@ def reference_action(obs: jax.Array, params: EnvParams, num_neighbours: int = 3,
     best = jnp.argmax(score, -1)
     heading = jnp.take_along_axis(rays, best[..., None, None], -2)[..., 0, :]
     free_best = jnp.take_along_axis(free, best[..., None], -1)[..., 0]
+    # The turn to the new heading takes time: also brake for what lies along the current motion.
+    free_now = _free_distance(_unit(vel_h)[..., None, :], centres, grown, blocking,
+                              c.lookahead)[..., 0]
+    free_best = jnp.minimum(free_best, jnp.where(speed_h > 1.0, free_now, c.lookahead))
     wait = params.max_speed_v * dist_h / jnp.maximum(jnp.abs(target_z - z), 1e-3)
     wait = jnp.where(dist_h < c.descent_distance, wait, params.max_speed_h)
+    # An obstacle not in the slots is at least as far as the last slot's surface: fly no faster
+    # than stopping within that horizon allows, but keep a crawl so a crowd of slots never
+    # freezes the UAV.
+    horizon = (jnp.where(o.ob_visible[..., -1], o.ob_surface[..., -1] - c.obstacle_margin,
+                         c.lookahead) if num_obstacles_observed else c.lookahead)
+    blind = jnp.maximum(jnp.sqrt(2.0 * c.braking_accel * jnp.maximum(horizon, 0.0)),
+                        c.crawl_speed)
     speed = jnp.minimum(jnp.minimum(params.max_speed_h, c.approach_gain * dist_h),
                         jnp.minimum(jnp.sqrt(2.0 * c.braking_accel * free_best),
-                                    jnp.maximum(wait, 1.0)))
+                                    jnp.minimum(blind, jnp.maximum(wait, 1.0))))
     v_h = heading * speed[..., None]
 
-    # 3. Safety net against obstacles at the actual altitude, nearest slot last.
-    away = -_unit(o.ob_to_surface)
+    # 3. Other UAVs.
+    nb_dist = _norm(o.nb_rel_pos)
+    strength = jnp.where(o.nb_visible, c.separation_push
+                         * jnp.maximum(0.0, c.separation_distance - nb_dist), 0.0)
+    repel = jnp.sum(-o.nb_rel_pos / nb_dist[..., None] * strength[..., None], -2)  # (..., 3)
+    v_h = v_h + repel[..., :2]
+
+    # 4. Safety net against obstacles at the actual altitude, nearest slot last.
+    away = -_unit(o.ob_centre)
     tangent = _perp(away)
     tangent = tangent * jnp.where(jnp.sum(tangent * v_h[..., None, :], -1) >= 0, 1.0, -1.0
                                   )[..., None]
@@ -232,12 +277,6 @@ def reference_action(obs: jax.Array, params: EnvParams, num_neighbours: int = 3,
         radial = excess + jnp.where(near[..., j], push[..., j], 0.0)
         v_h = v_h + radial[..., None] * away[..., j, :] + excess[..., None] * tangent[..., j, :]
 
-    # 4. Other UAVs.
-    nb_dist = _norm(o.nb_rel_pos)
-    strength = jnp.where(o.nb_visible, c.separation_push
-                         * jnp.maximum(0.0, c.separation_distance - nb_dist), 0.0)
-    repel = jnp.sum(-o.nb_rel_pos / nb_dist[..., None] * strength[..., None], -2)  # (..., 3)
-    v_h = v_h + repel[..., :2]
     v_h = v_h * jnp.minimum(1.0, params.max_speed_h / _norm(v_h))[..., None]
     v_z = c.climb_gain * (z_des - z) + repel[..., 2]
     v_z = jnp.where(z < c.altitude_floor, params.max_speed_v, v_z)
@@ -245,8 +284,29 @@ def reference_action(obs: jax.Array, params: EnvParams, num_neighbours: int = 3,
 
     # 5. Velocity loop.
     v_des = jnp.concatenate([v_h, v_z[..., None]], -1)
-    action = (v_des - o.vel) * c.velocity_gain / (params.max_accel * params.dt)
-    return jnp.clip(action, -1.0, 1.0)
+    command = (v_des - o.vel) * c.velocity_gain / (params.max_accel * params.dt)
+    # Saturate the horizontal command as a vector, keeping its direction.
+    horizontal = command[..., :2] / jnp.maximum(1.0, jnp.max(jnp.abs(command[..., :2]), -1,
+                                                             keepdims=True))
+    return jnp.concatenate([horizontal, jnp.clip(command[..., 2:], -1.0, 1.0)], -1)
+
+
+@functools.lru_cache(maxsize=None)
+def _policy(num_neighbours: int, num_obstacles_observed: int) -> Callable:
+    """One function object per slot layout, so compiled rollouts are reused."""
+    def policy(params: EnvParams, config: ReferenceConfig, key: jax.Array, obs: jax.Array):
+        return reference_action(obs, params, num_neighbours, num_obstacles_observed, config)
+    return policy
+
+
+def reference_policy(env, params: EnvParams, config: ReferenceConfig = ReferenceConfig()
+                     ) -> Partial:
+    """The reference rule as a policy_fn(key, obs) -> action for `env` (see evaluate_policy).
+
+    A `jax.tree_util.Partial`: params and config are traced, so changing them does not recompile
+    a rollout.
+    """
+    return Partial(_policy(env.num_neighbours, env.num_obstacles_observed), params, config)
 
 
 def random_action(key: jax.Array, obs: jax.Array) -> jax.Array:

@@ -1,0 +1,117 @@
+"""Pictures of one episode: a 3D view and a top view with the coverage map (matplotlib, headless).
+
+`plot_episode` takes the trajectory and final state returned by
+`jaxuav.baselines.rollout_episode`, so any policy's episode can be drawn the same way.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.patches import Circle  # noqa: E402
+
+from jaxuav.env.types import EnvParams, EnvState  # noqa: E402
+
+
+def _colours(n: int) -> list:
+    cmap = plt.get_cmap("tab10" if n <= 10 else "turbo")
+    return [cmap(i if n <= 10 else i / max(n - 1, 1)) for i in range(n)]
+
+
+OVERFLY_ROOM = 5.0  # m between an obstacle's top and the ceiling for it to count as low
+
+
+def _obstacle_style(height: float, ceiling: float) -> tuple[str, float]:
+    """Colour and alpha of a cylinder: tan if a UAV can pass OVERFLY_ROOM m over it, else grey."""
+    return ("tan", 0.45) if height <= ceiling - OVERFLY_ROOM else ("dimgray", 0.25)
+
+
+def _draw_cylinder(ax, x: float, y: float, r: float, h: float, colour: str, alpha: float):
+    theta = np.linspace(0.0, 2.0 * np.pi, 40)
+    zs = np.array([0.0, h])
+    t, zz = np.meshgrid(theta, zs)
+    ax.plot_surface(x + r * np.cos(t), y + r * np.sin(t), zz, color=colour, alpha=alpha,
+                    linewidth=0, shade=True)
+    ax.plot(x + r * np.cos(theta), y + r * np.sin(theta), np.full_like(theta, h), color=colour,
+            lw=0.8)
+
+
+def plot_episode(traj: dict, state: EnvState, params: EnvParams, path: str | Path,
+                 title: str = "") -> Path:
+    """Save a two-panel figure of one episode to path (PNG); returns the path.
+
+    traj: "pos" (T + 1, N, 3) m, "crashed" (T + 1, N) bool (as from rollout_episode);
+    state: the final EnvState (targets, obstacles (M, 4), covered (G, G), arrived, crashed).
+    Left: 3D trajectories, starts (o), targets (*) with the arrival radius, cylinders (tan: low
+    enough to overfly, grey: taller, drawn up to the ceiling), crashes (x). Right: top view with the
+    covered cells shaded, obstacles as circles (with their height in m) and the same paths.
+    """
+    pos = np.asarray(traj["pos"])
+    crashed = np.asarray(state.crashed)
+    arrived = np.asarray(state.arrived)
+    target = np.asarray(state.target)
+    obstacles = np.asarray(state.obstacles)
+    covered = np.asarray(state.covered)
+    size, ceiling = float(params.arena_size), float(params.ceiling)
+    radius = float(params.arrival_radius)
+    colours = _colours(pos.shape[1])
+
+    fig = plt.figure(figsize=(15, 6.5))
+    ax3 = fig.add_subplot(1, 2, 1, projection="3d")
+    top = fig.add_subplot(1, 2, 2)
+
+    for x, y, r, h in obstacles:
+        colour, alpha = _obstacle_style(h, ceiling)
+        _draw_cylinder(ax3, x, y, r, min(h, ceiling), colour, alpha)
+    g = covered.shape[0]
+    cell = size / g
+    top.imshow(covered.T, origin="lower", extent=(0, size, 0, size), cmap="Greens", vmin=0,
+               vmax=2.5, interpolation="nearest")
+    for x, y, r, h in obstacles:
+        colour, _ = _obstacle_style(h, ceiling)
+        top.add_patch(Circle((x, y), r, facecolor=colour, edgecolor="black", alpha=0.6, lw=0.8))
+        top.annotate(f"{h:.0f}", (x, y), ha="center", va="center", fontsize=7)
+
+    phi = np.linspace(0.0, 2.0 * np.pi, 30)
+    for i, colour in enumerate(colours):
+        p = pos[:, i]
+        ax3.plot(p[:, 0], p[:, 1], p[:, 2], color=colour, lw=1.6)
+        ax3.scatter(*p[0], color=colour, marker="o", s=30, depthshade=False)
+        ax3.scatter(*target[i], color=colour, marker="*", s=120, edgecolor="black",
+                    depthshade=False)
+        ax3.plot(target[i, 0] + radius * np.cos(phi), target[i, 1] + radius * np.sin(phi),
+                 np.full_like(phi, target[i, 2]), color=colour, lw=0.8, ls="--")
+        top.plot(p[:, 0], p[:, 1], color=colour, lw=1.6, label=f"UAV {i}")
+        top.scatter(*p[0, :2], color=colour, marker="o", s=30, zorder=3)
+        top.scatter(*target[i, :2], color=colour, marker="*", s=140, edgecolor="black", zorder=3)
+        top.add_patch(Circle(target[i, :2], radius, fill=False, edgecolor=colour, ls="--"))
+        if crashed[i]:
+            ax3.scatter(*p[-1], color="red", marker="x", s=120, linewidths=3, depthshade=False)
+            top.scatter(*p[-1, :2], color="red", marker="x", s=120, linewidths=3, zorder=4)
+
+    ax3.set(xlim=(0, size), ylim=(0, size), zlim=(0, ceiling), xlabel="x (m)", ylabel="y (m)",
+            zlabel="z (m)")
+    ax3.set_box_aspect((1, 1, 0.45))
+    ax3.view_init(elev=28, azim=-115)
+    ax3.set_title("3D trajectories (o start, * target, x crash)\n"
+                  f"tan: obstacle top >= {OVERFLY_ROOM:g} m below the ceiling (can be overflown),"
+                  " grey: taller")
+    top.set(xlim=(0, size), ylim=(0, size), xlabel="x (m)", ylabel="y (m)", aspect="equal")
+    top.set_xticks(np.arange(0, size + 1, 5 * cell))
+    top.set_yticks(np.arange(0, size + 1, 5 * cell))
+    top.set_title(f"top view: covered cells (green) {covered.mean():.0%}, "
+                  f"obstacle heights in m")
+    top.legend(loc="upper left", fontsize=7, ncol=2, framealpha=0.8)
+    fig.suptitle(title or f"{int(arrived.sum())}/{len(arrived)} arrived, "
+                 f"{int(crashed.sum())} crashed, {pos.shape[0] - 1} steps")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
