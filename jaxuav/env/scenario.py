@@ -70,8 +70,18 @@ def generate(key: jax.Array, params: EnvParams, num_uavs: int, num_obstacles: in
     )
 
 
-def inside_obstacle(points: jax.Array, obstacles: jax.Array, margin: float) -> jax.Array:
-    """(P,) bool: point (P, 3) lies inside some cylinder (M, 4) grown by `margin` metres."""
-    d = jnp.linalg.norm(points[:, None, :2] - obstacles[None, :, :2], axis=-1)
-    inside = (d < obstacles[None, :, 2] + margin) & (points[:, None, 2] < obstacles[None, :, 3])
-    return jnp.any(inside, axis=-1)
+def segment_hits_obstacle(p0: jax.Array, p1: jax.Array, obstacles: jax.Array,
+                          margin: float) -> jax.Array:
+    """(N,) bool: the step p0 -> p1 (N, 3) passes through a cylinder (M, 4) grown by margin.
+
+    Uses the point of the step closest to each cylinder's axis (in the horizontal plane) and
+    the altitude there, so a fast UAV cannot cut through a corner between two steps.
+    """
+    c = obstacles[None, :, :2]  # (1, M, 2)
+    a, d = p0[:, None, :2] - c, (p1 - p0)[:, None, :2]  # (N, M, 2)
+    s = jnp.clip(-jnp.sum(a * d, -1) / (jnp.sum(d * d, -1) + 1e-9), 0.0, 1.0)  # (N, M)
+    closest = a + s[..., None] * d
+    dist = jnp.sqrt(jnp.sum(closest * closest, -1) + 1e-12)
+    z = p0[:, None, 2] + s * (p1 - p0)[:, None, 2]
+    hit = (dist < obstacles[None, :, 2] + margin) & (z < obstacles[None, :, 3])
+    return jnp.any(hit, axis=-1)

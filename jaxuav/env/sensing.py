@@ -75,8 +75,12 @@ def observe(state: EnvState, params: EnvParams, num_neighbours: int,
     centre_dist = jnp.sqrt(jnp.sum(centre * centre, -1) + 1e-9)
     radius = jnp.broadcast_to(state.obstacles[None, :, 2], centre_dist.shape)
     surface = centre_dist - radius  # (N, M) m, negative inside
-    o_idx, o_mask = _nearest(surface, surface < params.sensing_radius, num_obstacles_observed)
     above = state.obstacles[None, :, 3] - state.pos[:, None, 2]
+    # Slots go to the obstacles that can be hit first: an obstacle whose top is more than
+    # overfly_margin below the UAV ranks after every taller one (it is still visible, and
+    # still listed if slots remain), so low buildings flown over never hide a tall one ahead.
+    rank = surface + jnp.where(above < -params.overfly_margin, 2.0 * params.sensing_radius, 0.0)
+    o_idx, o_mask = _nearest(rank, surface < params.sensing_radius, num_obstacles_observed)
     obstacle_feats = jnp.concatenate([
         centre / centre_dist[..., None] * surface[..., None] / params.sensing_radius,
         surface[..., None] / params.sensing_radius,

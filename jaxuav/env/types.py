@@ -33,6 +33,7 @@ class EnvParams:
     safe_distance: float = 10.0  # m, separation under which r_safety penalises
     arrival_radius: float = 5.0  # m
     sensing_radius: float = 50.0  # m
+    overfly_margin: float = 5.0  # m: obstacles this far below a UAV rank last for its slots
 
     # Camera footprint radius = min(footprint_slope * altitude, footprint_cap), in m.
     footprint_slope: float = 1.0  # tan of the camera's half field of view (45 deg)

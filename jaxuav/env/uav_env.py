@@ -37,7 +37,10 @@ class UAVEnv:
               nearest point of the cylinder's surface / sensing radius (2), signed horizontal
               distance to the surface / sensing radius (1, negative inside), obstacle height minus
               own altitude / H (1), obstacle radius / sensing radius (1), visible (1). Visible
-              means the surface is within the sensing radius horizontally.
+              means the surface is within the sensing radius horizontally. Slots are ranked by
+              surface distance, except that obstacles whose top is more than overfly_margin
+              below the UAV come after all taller ones (they cannot be hit without descending).
+              Over an obstacle (negative distance) the vector points away from its axis.
       then P x P cells of the team coverage map centred on the UAV's cell (row-major in x, y):
               1 = covered or outside the arena, 0 = still to cover.
 
@@ -53,8 +56,9 @@ class UAVEnv:
 
     Events (checked for UAVs flying at the start of the step):
       crash, ground: the unclamped altitude z' <= 0;
-      crash, obstacle: horizontal distance from p' to a cylinder's axis < its radius + uav_radius
-              and z' < its height (so a UAV above a low obstacle is safe);
+      crash, obstacle: at the point of the step p -> p' closest to a cylinder's axis, the
+              horizontal distance < its radius + uav_radius and the altitude < its height (so a
+              UAV above a low obstacle is safe, and a fast one cannot cut a corner);
       crash, UAV-UAV: two flying UAVs' closest approach during the step < collision_distance
               (both crash);
       arrival: not crashed and the closest approach of the step's segment to the own target
@@ -168,7 +172,8 @@ class UAVEnv:
         closest = dynamics.closest_approach(rel0, rel1)  # (N, N)
         both = flying[:, None] & flying[None, :] & ~jnp.eye(n, dtype=bool)
         crash_uav = jnp.any(both & (closest < params.collision_distance), axis=-1)
-        crash_obstacle = scenario.inside_obstacle(pos, state.obstacles, params.uav_radius) \
+        crash_obstacle = scenario.segment_hits_obstacle(
+            state.pos, pos, state.obstacles, params.uav_radius) \
             if self.num_obstacles else jnp.zeros((n,), bool)
         crash_ground = motion.below_ground
         crashed_now = flying & (crash_ground | crash_obstacle | crash_uav)
