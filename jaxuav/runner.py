@@ -106,8 +106,10 @@ def _rows(metrics: dict, first_update: int, config: Config, steps_per_s: float,
 
 
 def run_training(config_path: str | None, overrides: list[str], out: str | None = None,
-                 resume: str | None = None, progress: bool = True) -> int:
-    """Train to completion (or until interrupted); returns a process exit code."""
+                 resume: str | None = None, progress: bool = True,
+                 max_updates: int | None = None) -> int:
+    """Train to completion (or until interrupted, or until `max_updates` more updates are
+    done, e.g. to fit a time slot: then it saves and exits 0); returns the exit code."""
     if resume:
         run_dir = Path(resume)
         if not (run_dir / "config.json").exists():
@@ -140,6 +142,7 @@ def run_training(config_path: str | None, overrides: list[str], out: str | None 
         metrics_path.unlink()
 
     total = config.num_updates
+    stop_at = total if max_updates is None else min(total, done_updates + max_updates)
     chunk = config.updates_per_chunk
     chunks = {}
     print(f"training {config.num_seeds} seed(s) x {total} updates "
@@ -152,8 +155,8 @@ def run_training(config_path: str | None, overrides: list[str], out: str | None 
     compile_s = 0.0
     code = 0
     with _Interrupt() as interrupt, metrics_path.open("a") as log:
-        while done_updates < total:
-            n = min(chunk, total - done_updates)
+        while done_updates < stop_at:
+            n = min(chunk, stop_at - done_updates)
             if n not in chunks:
                 t0 = time.perf_counter()
                 chunks[n] = make_chunk(trainer, mode, n).lower(state).compile()
@@ -178,7 +181,7 @@ def run_training(config_path: str | None, overrides: list[str], out: str | None 
             done_updates += n
             _advance(bar, n, metrics, steps_per_s, config)
             if done_updates // config.checkpoint_every > last_saved // config.checkpoint_every \
-                    or done_updates == total or interrupt.requested:
+                    or done_updates == stop_at or interrupt.requested:
                 checkpoint.save(mgr, done_updates, state, config_dict)
                 last_saved = done_updates
             if interrupt.requested and done_updates < total:
@@ -190,8 +193,11 @@ def run_training(config_path: str | None, overrides: list[str], out: str | None 
     if bar is not None:
         bar.close()
     mgr.close()
-    if code == 0:
+    if code == 0 and done_updates == total:
         _finish(run_dir, config, time.perf_counter() - start, compile_s)
+    elif code == 0:
+        print(f"stopped after {done_updates}/{total} updates as asked; continue with:\n"
+              f"  python -m jaxuav.train --resume {run_dir}")
     return code
 
 

@@ -151,6 +151,7 @@ def make_train(config: Config, env=None) -> Callable[[jax.Array], tuple[RunnerSt
 
 
 def main(argv: list[str] | None = None) -> int:
+    from jaxuav.checkpoint import CheckpointError
     from jaxuav.runner import run_training
 
     ap = argparse.ArgumentParser(
@@ -160,6 +161,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", help="TOML config file (see configs/)")
     ap.add_argument("--out", help="run directory (default: runs/<time>)")
     ap.add_argument("--resume", metavar="RUN_DIR", help="continue a run from its checkpoint")
+    ap.add_argument("--max-updates", type=int, metavar="N",
+                    help="stop (with a checkpoint) after N more updates; resume later")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     ap.add_argument("--help-config", action="store_true", help="list every config key")
     ap.add_argument("overrides", nargs="*", help="key=value, e.g. lr=3e-4 env.num_uavs=8")
@@ -170,8 +173,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         return run_training(args.config, args.overrides, out=args.out, resume=args.resume,
-                            progress=not args.no_progress)
-    except ConfigError as err:
+                            progress=not args.no_progress, max_updates=args.max_updates)
+    except (ConfigError, CheckpointError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
 

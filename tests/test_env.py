@@ -686,6 +686,35 @@ def test_obstacle_crash_and_overflying_a_low_obstacle(J, scene, params):
         out.info["crashed"], inside_grown_cylinders(out.s.pos, out.s.obstacles, 0.5))
 
 
+def test_obstacle_crash_when_a_step_cuts_through_a_corner(J, scene, params):
+    # Both ends of the step are outside the grown cylinder (radius 8.5 + 0.5 = 9 m), but the
+    # straight path between them passes 8.5 m from its axis: a crash. The same step above the
+    # cylinder's top is safe.
+    obstacles = {0: [100, 100, 8.5, 40.0]}
+    s = scene(pos={0: [97, 108.5, 20], 1: [97, 108.5, 45]},
+              vel={0: [12, 0, 0], 1: [12, 0, 0]}, obstacles=obstacles)
+    start = np.asarray(s.pos)
+    out = do_step(J, s, params)
+    assert np.linalg.norm(start[0, :2] - [100, 100]) > 9.0  # both ends outside
+    assert np.linalg.norm(start[0, :2] + [6, 0] - [100, 100]) > 9.0
+    np.testing.assert_array_equal(out.info["crash_obstacle"][:2], [True, False])
+
+
+def test_obstacle_slots_rank_tall_obstacles_before_ones_flown_over(J, scene, params, env):
+    # UAV 0 at 30 m: a low (10 m) cylinder right below it, a tall one 30 m away. The tall one
+    # takes the first slot even though the low one is nearer.
+    obstacles = {0: [60, 40, 8, 10], 1: [40, 80, 5, 60]}
+    s = scene(pos={0: [60, 40, 30]}, obstacles=obstacles)
+    obs = np.asarray(env.observe(s, params))
+    lay = obs_layout(env)
+    first, second = obs[0, lay.obst:lay.obst + 6], obs[0, lay.obst + 6:lay.obst + 12]
+    radius = float(params.sensing_radius)
+    assert first[5] == 1 and second[5] == 1  # both visible
+    assert first[4] * radius == pytest.approx(5.0, abs=1e-4)  # the tall one (radius 5) first
+    assert second[4] * radius == pytest.approx(8.0, abs=1e-4)  # the low one after it
+    assert second[2] < first[2]  # although it is nearer (negative: the UAV is over it)
+
+
 def test_ground_crash(J, scene, params):
     s = scene(pos={0: [100, 100, 0.5], 1: [60, 100, 3.0]}, vel={0: [0, 0, -4], 1: [0, 0, -4]})
     out = do_step(J, s, params)
