@@ -1,0 +1,118 @@
+"""`python -m jaxuav.evaluate` on a smoke run: artefacts, consistent metrics, determinism,
+the run's own config, and a standalone act function equal to the trainer's policy."""
+
+import dataclasses
+import json
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxuav import config as config_module
+from jaxuav.evaluate import evaluate
+from jaxuav.policy import PolicyLoadError, initial_actor_hidden, load_policy, make_act
+from jaxuav.mappo.agent import make_agent
+from jaxuav.train import make_env
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval") / "run"
+    proc = subprocess.run([sys.executable, "-m", "jaxuav.train", "--config",
+                           "configs/smoke.toml", "--out", str(out), "--no-progress"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return out
+
+
+def test_evaluate_writes_artefacts_with_consistent_metrics(run_dir):
+    proc = subprocess.run([sys.executable, "-m", "jaxuav.evaluate", str(run_dir),
+                           "--episodes", "32"], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "policy_mean" in proc.stdout and "reference" in proc.stdout
+    out = run_dir / "eval"
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert (out / "trajectories_0.png").stat().st_size > 10_000
+    header = (out / "waypoints" / "episode_0.csv").read_text().splitlines()[0]
+    assert header.startswith("t_s,uav,x_m,y_m,z_m,vx_mps")
+    assert set(metrics["results"]) == {"policy_mean", "policy_stochastic", "reference", "random"}
+    for name, r in metrics["results"].items():
+        total = (r["success_rate"]["mean"] + r["crash_rate"]["mean"]
+                 + r["still_flying_rate"]["mean"])
+        assert total == pytest.approx(1.0, abs=1e-6), name
+        causes = sum(r[f"crash_rate_{c}"]["mean"] for c in ("ground", "obstacle", "uav"))
+        assert causes == pytest.approx(r["crash_rate"]["mean"], abs=1e-6)
+        assert 0.0 <= r["coverage"]["mean"] <= 1.0
+        for key in ("return", "success_rate", "coverage", "r_time", "r_safety", "r_coverage"):
+            lo, hi = r[key]["ci95"]
+            assert lo <= r[key]["mean"] <= hi
+        assert r["episodes"] == 32
+
+
+def test_evaluation_is_deterministic_for_a_seed(run_dir):
+    a = evaluate(run_dir, episodes=16, seed=5, pictures=False)["results"]
+    b = evaluate(run_dir, episodes=16, seed=5, pictures=False)["results"]
+    c = evaluate(run_dir, episodes=16, seed=6, pictures=False)["results"]
+    assert a == b
+    assert a["random"]["return"] != c["random"]["return"]
+
+
+def test_evaluation_uses_the_runs_config_not_the_defaults(run_dir, monkeypatch):
+    # Simulate a later release whose defaults differ: evaluation must not notice.
+    before = evaluate(run_dir, episodes=8, seed=3, pictures=False)
+
+    @dataclasses.dataclass(frozen=True)
+    class NewEnvDefaults(config_module.EnvConfig):
+        num_uavs: int = 6
+        num_obstacles: int = 8
+
+    @dataclasses.dataclass(frozen=True)
+    class NewDefaults(config_module.Config):
+        fc_size: int = 512
+        ent_coef: float = 0.3
+
+    monkeypatch.setattr(config_module, "Config", NewDefaults)
+    monkeypatch.setattr(config_module, "EnvConfig", NewEnvDefaults)
+    assert config_module.load().env.num_uavs == 6  # the "new" defaults are in force
+    after = evaluate(run_dir, episodes=8, seed=3, pictures=False)
+    assert after["results"] == before["results"]
+    assert after["num_uavs"] == 2  # the smoke run's own
+
+
+def test_more_uavs_than_trained_and_shape_overrides_refused(run_dir):
+    m = evaluate(run_dir, episodes=8, num_uavs=4, pictures=False)
+    assert m["num_uavs"] == 4 and m["trained_num_uavs"] == 2
+    with pytest.raises(config_module.ConfigError, match="fc_size"):
+        evaluate(run_dir, episodes=8, overrides=["fc_size=64"], pictures=False)
+
+
+def test_bad_run_dirs_say_what_is_wrong(tmp_path):
+    with pytest.raises(PolicyLoadError, match="does not exist"):
+        load_policy(tmp_path / "missing")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(PolicyLoadError, match="no config.json"):
+        load_policy(tmp_path / "empty")
+    proc = subprocess.run([sys.executable, "-m", "jaxuav.evaluate", str(tmp_path / "missing")],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2 and "does not exist" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_exported_act_matches_the_trainers_policy(run_dir):
+    config, actor_params, _ = load_policy(run_dir)
+    agent = make_agent(config)
+    n = config.env.num_uavs
+    env = make_env(config)
+    obs = jax.random.normal(jax.random.key(0), (3, n, env.obs_size))  # 3 steps, one env
+    starts = jnp.array([True, False, False])
+    dist, _ = agent.policy({"actor": actor_params}, agent.init_hidden(1)[0], obs[:, None],
+                           starts[:, None])
+    act = make_act(config, deterministic=True)
+    hidden = initial_actor_hidden(config, n)
+    for t in range(3):
+        action, hidden = act(actor_params, obs[t], hidden, jnp.full((n,), starts[t]))
+        np.testing.assert_allclose(np.asarray(action),
+                                   np.clip(np.asarray(dist.mode()[t, 0]), -1, 1), atol=1e-5)
