@@ -889,6 +889,18 @@ def test_separation_penalty_between_safe_and_collision_distance(J, scene, params
                                    d[np.triu_indices(len(pos), 1)].min(), rtol=1e-5)
 
 
+def test_obstacle_proximity_penalty_below_the_top_only(J, scene, params):
+    # Cylinder radius 10 (grown by 0.5): UAV 0 hovers with a 3 m gap beside it below the top,
+    # UAV 1 with the same gap above the top of a low one, UAV 2 with a 7 m gap (> 5 m).
+    obstacles = {0: [100, 100, 10, 50], 1: [40, 100, 10, 20], 2: [160, 100, 10, 50]}
+    s = scene(pos={0: [113.5, 100, 30], 1: [53.5, 100, 30], 2: [177.5, 100, 30],
+                   3: [100, 180, 30]}, obstacles=obstacles)
+    out = do_step(J, s, params)
+    assert not out.info["crashed"].any()
+    expected = -0.05 * (1 - 3.0 / 5.0) / N
+    np.testing.assert_allclose(out.info["reward_components"][0, 1], expected, rtol=1e-4)
+
+
 def test_nonfinite_and_out_of_range_actions(J, scene, params):
     s = scene(pos={0: [100, 100, 30]}, vel={1: [3, 0, 1]})
     action = np.array([[np.nan, 0.2, 0.0],

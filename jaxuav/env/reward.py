@@ -19,6 +19,8 @@ class StepEvents(NamedTuple):
     fence: jax.Array  # bool, pushed back by the geofence this step
     progress: jax.Array  # m, decrease of the distance to the own target (0 if not flying)
     separation: jax.Array  # (N, N) m, pairwise distances after the step
+    obstacle_gap: jax.Array  # (N, M) m, horizontal gap to each obstacle the UAV is below the
+    #                          top of (inf for obstacles it is above), after the step
     new_cells: jax.Array  # () int, cells covered for the first time this step
 
 
@@ -31,8 +33,11 @@ def components(ev: StepEvents, params: EnvParams, num_cells: int) -> jax.Array:
     pair = ev.was_flying[:, None] & ev.was_flying[None, :] & ~jnp.eye(n, dtype=bool)
     closeness = jnp.clip(1.0 - ev.separation / params.safe_distance, 0.0, 1.0)
     crowding = 0.5 * jnp.sum(jnp.where(pair, closeness, 0.0))  # each unordered pair once
+    near = jnp.clip(1.0 - ev.obstacle_gap / params.obstacle_safe_distance, 0.0, 1.0)
+    near_obstacles = jnp.sum(jnp.where(ev.was_flying[:, None], near, 0.0))
     r_safety = (params.progress_scale * jnp.sum(ev.progress)
                 - params.separation_penalty * crowding
+                - params.obstacle_penalty * near_obstacles
                 - params.crash_penalty * jnp.sum(ev.crashed)
                 - params.geofence_penalty * jnp.sum(ev.fence & ev.was_flying)) / n
 

@@ -71,12 +71,15 @@ class UAVEnv:
       r_time     = (1/N) sum_i [ -time_cost * flying_i + arrival_bonus * arrived_now_i ]
       r_safety   = (1/N) [ progress_scale * sum_i (d_i - d_i')          (progress toward targets)
                          - separation_penalty * sum_{i<j} max(0, 1 - d_ij / safe_distance)
+                         - obstacle_penalty * sum_{i,m} max(0, 1 - g_im / obstacle_safe_distance)
                          - crash_penalty * #crashed_now - geofence_penalty * #fence contacts ]
-                   where d_i is the distance to the own target and d_ij the separation of two
-                   UAVs flying at the start of the step;
+                   where d_i is the distance to the own target, d_ij the separation of two
+                   UAVs flying at the start of the step, and g_im the horizontal gap between
+                   UAV i and the grown surface of obstacle m if the UAV is below its top;
       r_coverage = (cells covered for the first time this step) / G^2.
     Defaults: time_cost 0.005, arrival_bonus 1, progress_scale 0.01 /m, separation_penalty 0.05,
-    safe_distance 10 m, crash_penalty 2, geofence_penalty 0.05, weights (1, 1, 1).
+    safe_distance 10 m, obstacle_penalty 0.05, obstacle_safe_distance 5 m, crash_penalty 2,
+    geofence_penalty 0.05, weights (1, 1, 1).
 
     Coverage: a flying UAV covers every cell whose centre lies within its camera footprint,
     radius min(footprint_slope * z, footprint_cap) m on the ground (45 deg half-angle, capped at
@@ -186,10 +189,13 @@ class UAVEnv:
         d_before = jnp.linalg.norm(state.target - state.pos, axis=-1)
         d_after = jnp.linalg.norm(state.target - pos, axis=-1)
         separation = jnp.sqrt(jnp.sum(rel1 * rel1, -1) + 1e-9)
+        gap = jnp.linalg.norm(pos[:, None, :2] - state.obstacles[None, :, :2], axis=-1) \
+            - state.obstacles[None, :, 2] - params.uav_radius
+        gap = jnp.where(pos[:, None, 2] < state.obstacles[None, :, 3], gap, jnp.inf)
         events = reward.StepEvents(
             was_flying=flying, arrived=arrived_now, crashed=crashed_now,
             fence=motion.fence & flying, progress=jnp.where(flying, d_before - d_after, 0.0),
-            separation=separation, new_cells=new_cells)
+            separation=separation, obstacle_gap=gap, new_cells=new_cells)
         parts = reward.components(events, params, self.grid_size ** 2)
         team_reward = reward.weighted(parts, params)
 
