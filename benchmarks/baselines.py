@@ -10,9 +10,6 @@ whole evaluation of one row, compile included.
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import platform
 import time
 
 import jax
@@ -20,6 +17,7 @@ import numpy as np
 
 from jaxuav.baselines import random_action, reference_policy, rollout_stats
 from jaxuav.env import UAVEnv
+from common import default_out, write_results  # benchmarks/common.py
 
 POLICIES = {
     "reference": lambda env, params: reference_policy(env, params),
@@ -52,8 +50,7 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=1000)
     ap.add_argument("--uavs", type=int, nargs="+", default=[2, 4, 8])
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results",
-                                                  "baselines.json"))
+    ap.add_argument("--out", default=default_out(__file__, "baselines.json"))
     args = ap.parse_args()
     rows = []
     print(f"{'policy':<10} {'N':>2} {'success':>8} {'team':>6} {'crash':>6} "
@@ -76,13 +73,7 @@ def main() -> None:
                   f"{r['crash_rate']:>6.3f} {causes:>17} {r['coverage']:>8.3f} "
                   f"{r['return']:>8.3f} ± {r['return_ci95']:.3f} {r['length']:>6.1f} "
                   f"{seconds:>6.1f}", flush=True)
-    machine = {"platform": platform.platform(), "processor": platform.processor(),
-               "cpu_count": os.cpu_count(), "jax": jax.__version__,
-               "device": str(jax.devices()[0])}
-    os.makedirs(os.path.dirname(args.out), exist_ok=True)
-    with open(args.out, "w") as f:
-        json.dump({"machine": machine, "results": rows}, f, indent=2)
-    print(f"wrote {args.out}")
+    write_results(args.out, {"results": rows})
 
 
 if __name__ == "__main__":

@@ -10,15 +10,13 @@ after a warm-up run).
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import platform
 import time
 
 import jax
 import jax.numpy as jnp
 
 from jaxuav.env import AutoResetWrapper, UAVEnv
+from common import default_out, write_results  # benchmarks/common.py
 
 
 def make_rollout(num_envs: int, num_uavs: int, num_steps: int):
@@ -67,8 +65,7 @@ def main() -> None:
     ap.add_argument("--envs", type=int, nargs="+", default=[16, 256, 4096])
     ap.add_argument("--uavs", type=int, nargs="+", default=[2, 4, 8])
     ap.add_argument("--steps", type=int, default=200, help="steps per timed scan (per env)")
-    ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results",
-                                                  "env_throughput.json"))
+    ap.add_argument("--out", default=default_out(__file__, "env_throughput.json"))
     args = ap.parse_args()
     rows = []
     print(f"{'envs':>6} {'uavs':>4} {'compile s':>9} {'env-steps/s':>13} {'UAV-steps/s':>13}")
@@ -80,13 +77,7 @@ def main() -> None:
             rows.append(r)
             print(f"{num_envs:>6} {num_uavs:>4} {r['compile_s']:>9.2f} "
                   f"{r['env_steps_per_s']:>13,.0f} {r['uav_steps_per_s']:>13,.0f}", flush=True)
-    machine = {"platform": platform.platform(), "processor": platform.processor(),
-               "cpu_count": os.cpu_count(), "jax": jax.__version__,
-               "device": str(jax.devices()[0])}
-    os.makedirs(os.path.dirname(args.out), exist_ok=True)
-    with open(args.out, "w") as f:
-        json.dump({"machine": machine, "results": rows}, f, indent=2)
-    print(f"wrote {args.out}")
+    write_results(args.out, {"results": rows})
 
 
 if __name__ == "__main__":

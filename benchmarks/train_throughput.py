@@ -1,7 +1,7 @@
 """Training throughput: compile time and env steps per second of the full update.
 
 One factor at a time around the default run (1 seed, 16 envs, rnn=both, 4 UAVs): seeds
-(1, 4, 16; sequential map, and vmap), envs (16, 64, 256), rnn (both, none), UAVs (2, 4, 8).
+(1, 4, 8, 16; sequential map, and vmap), envs (16, 64, 256), rnn (both, none), UAVs (2, 4, 8).
 Each case compiles a chunk of updates, runs it once to warm up, then times it (best of
 --repeats). FLOPs per update come from XLA's cost analysis of the compiled chunk, and the
 fraction of --peak-gflops shows how close the program gets to the machine.
@@ -12,9 +12,6 @@ fraction of --peak-gflops shows how close the program gets to the machine.
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import platform
 import time
 
 import jax
@@ -22,13 +19,14 @@ import jax
 from jaxuav.config import load
 from jaxuav.runner import make_chunk, seed_keys
 from jaxuav.train import Trainer
+from common import default_out, write_results  # benchmarks/common.py
 
 BASE = {"num_seeds": 1, "num_envs": 16, "rnn": "both", "env.num_uavs": 4, "seed_mode": "map"}
 
 
 def cases(quick: bool) -> list[dict]:
     out = [dict(BASE)]
-    seeds = [4] if quick else [4, 16]
+    seeds = [8] if quick else [4, 8, 16]
     out += [dict(BASE, num_seeds=s, seed_mode=m) for s in seeds for m in ("map", "vmap")]
     out += [dict(BASE, num_envs=e) for e in ([64] if quick else [64, 256])]
     out += [dict(BASE, rnn="none")]
@@ -67,8 +65,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="fewer cases")
     ap.add_argument("--peak-gflops", type=float, default=120.0,
                     help="the machine's small-matmul GFLOP/s, for the fraction column")
-    ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results",
-                                                  "train_throughput.json"))
+    ap.add_argument("--out", default=default_out(__file__, "train_throughput.json"))
     args = ap.parse_args()
     head = (f"{'seeds':>5} {'mode':>5} {'envs':>5} {'rnn':>5} {'uavs':>4} {'compile s':>9} "
             f"{'steps/s':>9} {'per seed':>9} {'GFLOP/s':>8} {'of peak':>7}")
@@ -81,13 +78,7 @@ def main() -> None:
               f"{r['env.num_uavs']:>4} {r['compile_s']:>9.1f} {r['env_steps_per_s']:>9,.0f} "
               f"{r['env_steps_per_s_per_seed']:>9,.0f} {r['gflops_per_s']:>8.1f} "
               f"{r['gflops_per_s'] / args.peak_gflops:>7.0%}", flush=True)
-    machine = {"platform": platform.platform(), "cpu_count": os.cpu_count(),
-               "jax": jax.__version__, "device": str(jax.devices()[0])}
-    os.makedirs(os.path.dirname(args.out), exist_ok=True)
-    with open(args.out, "w") as f:
-        json.dump({"machine": machine, "updates_per_chunk": args.updates, "results": rows}, f,
-                  indent=2)
-    print(f"wrote {args.out}")
+    write_results(args.out, {"updates_per_chunk": args.updates, "results": rows})
 
 
 if __name__ == "__main__":
