@@ -179,7 +179,7 @@ def run_training(config_path: str | None, overrides: list[str], out: str | None 
                 log.write(json.dumps(row) + "\n")
             log.flush()
             done_updates += n
-            _advance(bar, n, metrics, steps_per_s, config)
+            _advance(bar, n, metrics, steps_per_s, done_updates * config.env_steps_per_update)
             if done_updates // config.checkpoint_every > last_saved // config.checkpoint_every \
                     or done_updates == stop_at or interrupt.requested:
                 checkpoint.save(mgr, done_updates, state, config_dict)
@@ -232,9 +232,10 @@ def _progress(total: int, initial: int, enabled: bool):
     return tqdm(total=total, initial=initial, unit="upd", dynamic_ncols=True)
 
 
-def _advance(bar, n: int, metrics: dict, steps_per_s: float, config: Config) -> None:
+def _advance(bar, n: int, metrics: dict, steps_per_s: float, env_steps: int) -> None:
     last = {k: float(np.mean(np.asarray(v)[:, -1])) for k, v in metrics.items()}
-    text = (f"ret {last['return']:+.2f} succ {last['success_rate']:.0%} "
+    text = (f"{env_steps / 1e6:.2f}M steps, ret {last['return']:+.2f} "
+            f"succ {last['success_rate']:.0%} "
             f"crash {last['crash_rate']:.0%} cov {last['coverage']:.0%} "
             f"{steps_per_s:,.0f} steps/s")
     if bar is None:

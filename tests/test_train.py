@@ -118,3 +118,14 @@ def test_vmapped_seeds_run_in_one_program():
     np.testing.assert_allclose(
         np.asarray(jax.tree.leaves(state.params)[0][1]),
         np.asarray(jax.tree.leaves(single.params)[0]), rtol=1e-4, atol=1e-5)
+
+
+def test_make_train_accepts_another_env_with_the_api():
+    from jaxuav.env import UAVEnv
+    config = smoke("env.num_uavs=3", "total_timesteps=256")
+    env = UAVEnv(num_uavs=3, num_obstacles=0, grid_size=10, num_neighbours=1,
+                 num_obstacles_observed=1, patch_half=1)
+    state, metrics = jax.jit(make_train(config, env=env))(jax.random.key(0))
+    kernel = state.params["actor"]["params"]["Torso_0"]["Dense_0"]["kernel"]
+    assert kernel.shape[0] == env.obs_size != Trainer(config).raw_env.obs_size
+    assert np.isfinite(np.asarray(metrics["value_loss"])).all()
