@@ -58,7 +58,7 @@ class Config:
     init_log_std: float = -0.5
 
     # PPO.
-    lr: float = 5e-4
+    lr: float = 1e-3
     anneal_lr: bool = True
     update_epochs: int = 4
     num_minibatches: int = 4  # minibatches of whole env sequences (never split in time)
