@@ -19,8 +19,8 @@ class StepEvents(NamedTuple):
     fence: jax.Array  # bool, pushed back by the geofence this step
     progress: jax.Array  # m, decrease of the distance to the own target (0 if not flying)
     separation: jax.Array  # (N, N) m, pairwise distances after the step
-    obstacle_gap: jax.Array  # (N, M) m, horizontal gap to each obstacle the UAV is below the
-    #                          top of (inf for obstacles it is above), after the step
+    obstacle_gap: jax.Array  # (N, M) m, horizontal gap of the step to each obstacle the UAV is
+    #                          below the top of (inf for obstacles it is above)
     new_cells: jax.Array  # () int, cells covered for the first time this step
 
 

@@ -70,18 +70,19 @@ def generate(key: jax.Array, params: EnvParams, num_uavs: int, num_obstacles: in
     )
 
 
-def segment_hits_obstacle(p0: jax.Array, p1: jax.Array, obstacles: jax.Array,
-                          margin: float) -> jax.Array:
-    """(N,) bool: the step p0 -> p1 (N, 3) passes through a cylinder (M, 4) grown by margin.
-
-    Uses the point of the step closest to each cylinder's axis (in the horizontal plane) and
-    the altitude there, so a fast UAV cannot cut through a corner between two steps.
-    """
-    c = obstacles[None, :, :2]  # (1, M, 2)
-    a, d = p0[:, None, :2] - c, (p1 - p0)[:, None, :2]  # (N, M, 2)
-    s = jnp.clip(-jnp.sum(a * d, -1) / (jnp.sum(d * d, -1) + 1e-9), 0.0, 1.0)  # (N, M)
-    closest = a + s[..., None] * d
-    dist = jnp.sqrt(jnp.sum(closest * closest, -1) + 1e-12)
-    z = p0[:, None, 2] + s * (p1 - p0)[:, None, 2]
-    hit = (dist < obstacles[None, :, 2] + margin) & (z < obstacles[None, :, 3])
-    return jnp.any(hit, axis=-1)
+def obstacle_clearance(p0: jax.Array, p1: jax.Array, obstacles: jax.Array, margin: float
+                       ) -> jax.Array:
+    """(N, M) m: horizontal gap between the step p0 -> p1 (N, 3) and each cylinder (M, 4)
+    grown by margin, at the point of the step closest to the cylinder's axis; inf where the
+    UAV is above the cylinder's top there. Negative means the step passes through it, so a fast
+    UAV cannot cut through a corner between two steps."""
+    # Components as separate (N, M) arrays: XLA:CPU vectorises these better than a trailing
+    # axis of size 2.
+    ax = p0[:, 0:1] - obstacles[None, :, 0]
+    ay = p0[:, 1:2] - obstacles[None, :, 1]
+    dx, dy, dz = (p1 - p0)[:, 0:1], (p1 - p0)[:, 1:2], (p1 - p0)[:, 2:3]  # (N, 1)
+    s = jnp.clip(-(ax * dx + ay * dy) / (dx * dx + dy * dy + 1e-9), 0.0, 1.0)  # (N, M)
+    cx, cy = ax + s * dx, ay + s * dy
+    gap = jnp.sqrt(cx * cx + cy * cy + 1e-12) - obstacles[None, :, 2] - margin
+    z = p0[:, 2:3] + s * dz
+    return jnp.where(z < obstacles[None, :, 3], gap, jnp.inf)

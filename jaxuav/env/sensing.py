@@ -21,14 +21,21 @@ def obs_size(num_neighbours: int, num_obstacles_observed: int, patch_half: int) 
 def _nearest(dist: jax.Array, visible: jax.Array, k: int) -> tuple[jax.Array, jax.Array]:
     """Indices (N, k) of the k nearest visible items per row of dist (N, C), and their mask.
 
-    Rows with fewer than k visible items get masked slots (index 0, mask False).
+    Rows with fewer than k visible items get masked slots (index 0, mask False). k passes of
+    argmin: for the handful of slots observed this is much faster on CPU than lax.top_k.
     """
     score = jnp.where(visible, dist, jnp.inf)
-    if score.shape[1] < k:  # fewer candidates than slots: pad with never-visible columns
-        score = jnp.pad(score, ((0, 0), (0, k - score.shape[1])), constant_values=jnp.inf)
-    neg, idx = jax.lax.top_k(-score, k)
-    mask = jnp.isfinite(neg)
-    return jnp.where(mask, idx, 0), mask
+    if k == 0:
+        return jnp.zeros((score.shape[0], 0), jnp.int32), jnp.zeros((score.shape[0], 0), bool)
+    columns = jnp.arange(score.shape[1])
+    idx, mask = [], []
+    for _ in range(k):
+        best = jnp.argmin(score, axis=1) if score.shape[1] else jnp.zeros(score.shape[0], int)
+        found = jnp.isfinite(jnp.min(score, axis=1, initial=jnp.inf))
+        idx.append(jnp.where(found, best, 0))
+        mask.append(found)
+        score = jnp.where(columns[None, :] == best[:, None], jnp.inf, score)
+    return jnp.stack(idx, 1).astype(jnp.int32), jnp.stack(mask, 1)
 
 
 def _take(values: jax.Array, idx: jax.Array, mask: jax.Array) -> jax.Array:

@@ -75,7 +75,8 @@ class UAVEnv:
                          - crash_penalty * #crashed_now - geofence_penalty * #fence contacts ]
                    where d_i is the distance to the own target, d_ij the separation of two
                    UAVs flying at the start of the step, and g_im the horizontal gap between
-                   UAV i and the grown surface of obstacle m if the UAV is below its top;
+                   UAV i's step and the grown surface of obstacle m where the UAV is below its
+                   top (at the point of the step closest to the obstacle, as for crashes);
       r_coverage = (cells covered for the first time this step) / G^2.
     Defaults: time_cost 0.005, arrival_bonus 1, progress_scale 0.01 /m, separation_penalty 0.05,
     safe_distance 10 m, obstacle_penalty 0.05, obstacle_safe_distance 5 m, crash_penalty 2,
@@ -175,9 +176,8 @@ class UAVEnv:
         closest = dynamics.closest_approach(rel0, rel1)  # (N, N)
         both = flying[:, None] & flying[None, :] & ~jnp.eye(n, dtype=bool)
         crash_uav = jnp.any(both & (closest < params.collision_distance), axis=-1)
-        crash_obstacle = scenario.segment_hits_obstacle(
-            state.pos, pos, state.obstacles, params.uav_radius) \
-            if self.num_obstacles else jnp.zeros((n,), bool)
+        gap = scenario.obstacle_clearance(state.pos, pos, state.obstacles, params.uav_radius)
+        crash_obstacle = jnp.any(gap < 0.0, axis=-1)
         crash_ground = motion.below_ground
         crashed_now = flying & (crash_ground | crash_obstacle | crash_uav)
         to_target = dynamics.closest_approach(state.target - state.pos, state.target - pos)
@@ -189,9 +189,6 @@ class UAVEnv:
         d_before = jnp.linalg.norm(state.target - state.pos, axis=-1)
         d_after = jnp.linalg.norm(state.target - pos, axis=-1)
         separation = jnp.sqrt(jnp.sum(rel1 * rel1, -1) + 1e-9)
-        gap = jnp.linalg.norm(pos[:, None, :2] - state.obstacles[None, :, :2], axis=-1) \
-            - state.obstacles[None, :, 2] - params.uav_radius
-        gap = jnp.where(pos[:, None, 2] < state.obstacles[None, :, 3], gap, jnp.inf)
         events = reward.StepEvents(
             was_flying=flying, arrived=arrived_now, crashed=crashed_now,
             fence=motion.fence & flying, progress=jnp.where(flying, d_before - d_after, 0.0),
