@@ -1,10 +1,13 @@
 """Training throughput: compile time and env steps per second of the full update.
 
 One factor at a time around the default run (1 seed, 16 envs, rnn=both, 4 UAVs): seeds
-(1, 4, 8, 16; sequential map, and vmap), envs (16, 64, 256), rnn (both, none), UAVs (2, 4, 8).
+(1, 4, 8, 16; a host loop over one compiled single-seed program, lax.map inside one program,
+and vmap), envs (16, 64, 256), rnn (both, none), UAVs (2, 4, 8).
 Each case compiles a chunk of updates, runs it once to warm up, then times it (best of
---repeats). FLOPs per update come from XLA's cost analysis of the compiled chunk, and the
-fraction of --peak-gflops shows how close the program gets to the machine.
+--repeats). FLOPs are counted from the layer sizes (`network_flops`: the matmuls of the rollout's
+forward passes and of every epoch's forward and backward passes, backward = 2 x forward; XLA's
+own cost analysis counts a loop body once, so it cannot be used here), and the fraction of
+--peak-gflops shows how close the program gets to the machine.
 
     python benchmarks/train_throughput.py [--quick] [--updates 2] [--repeats 2]
 """
@@ -17,21 +20,39 @@ import time
 import jax
 
 from jaxuav.config import load
-from jaxuav.runner import make_chunk, seed_keys
+from jaxuav.runner import Chunk, seed_keys
 from jaxuav.train import Trainer
 from common import default_out, write_results  # benchmarks/common.py
 
-BASE = {"num_seeds": 1, "num_envs": 16, "rnn": "both", "env.num_uavs": 4, "seed_mode": "map"}
+BASE = {"num_seeds": 1, "num_envs": 16, "rnn": "both", "env.num_uavs": 4,
+        "seed_mode": "sequential"}
 
 
 def cases(quick: bool) -> list[dict]:
     out = [dict(BASE)]
     seeds = [8] if quick else [4, 8, 16]
-    out += [dict(BASE, num_seeds=s, seed_mode=m) for s in seeds for m in ("map", "vmap")]
+    out += [dict(BASE, num_seeds=s, seed_mode=m) for s in seeds
+            for m in ("sequential", "map", "vmap")]
     out += [dict(BASE, num_envs=e) for e in ([64] if quick else [64, 256])]
     out += [dict(BASE, rnn="none")]
     out += [dict(BASE, **{"env.num_uavs": n}) for n in ([8] if quick else [2, 8])]
     return out
+
+
+def network_flops(config, obs_size: int, critic_size: int) -> float:
+    """Matmul FLOPs of the networks per env step of training (rollout + all epochs)."""
+    h, f, n = config.rnn_size, config.fc_size, config.env.num_uavs
+    gates = {"lstm": 4, "gru": 3}[config.cell]
+
+    def torso(inp: int, recurrent: bool) -> float:
+        middle = (f * gates * h + h * gates * h) if recurrent else f * h
+        return 2.0 * (inp * f + middle + h * f)
+
+    actor = torso(obs_size, config.rnn in ("both", "actor")) + 2.0 * f * 3
+    critic = torso(critic_size, config.rnn in ("both", "critic")) + 2.0 * f
+    k = 1 if config.critic == "centralised" else n
+    forward = n * actor + k * critic
+    return forward * (1 + 3 * config.update_epochs)
 
 
 def measure(case: dict, updates: int, repeats: int) -> dict:
@@ -40,11 +61,8 @@ def measure(case: dict, updates: int, repeats: int) -> dict:
     trainer = Trainer(config)
     state = jax.jit(jax.vmap(trainer.init))(seed_keys(config))
     t0 = time.perf_counter()
-    compiled = make_chunk(trainer, config.seed_mode, updates).lower(state).compile()
+    compiled = Chunk(trainer, config.seed_mode, updates, state)
     compile_s = time.perf_counter() - t0
-    cost = compiled.cost_analysis()
-    cost = cost[0] if isinstance(cost, (list, tuple)) else cost
-    flops = float(cost.get("flops", 0.0)) if cost else 0.0
     state, _ = compiled(state)  # warm-up
     best = float("inf")
     for _ in range(repeats):
@@ -53,9 +71,11 @@ def measure(case: dict, updates: int, repeats: int) -> dict:
         jax.block_until_ready(metrics)
         best = min(best, time.perf_counter() - t0)
     steps = updates * config.env_steps_per_update * config.num_seeds
+    flops_per_step = network_flops(config, trainer.raw_env.obs_size, trainer.critic_size)
     return dict(case, compile_s=compile_s, run_s=best, env_steps_per_s=steps / best,
                 env_steps_per_s_per_seed=steps / best / config.num_seeds,
-                gflops_per_s=flops / best / 1e9, flops_per_env_step=flops / steps)
+                gflops_per_s=flops_per_step * steps / best / 1e9,
+                flops_per_env_step=flops_per_step)
 
 
 def main() -> None:
@@ -67,14 +87,14 @@ def main() -> None:
                     help="the machine's small-matmul GFLOP/s, for the fraction column")
     ap.add_argument("--out", default=default_out(__file__, "train_throughput.json"))
     args = ap.parse_args()
-    head = (f"{'seeds':>5} {'mode':>5} {'envs':>5} {'rnn':>5} {'uavs':>4} {'compile s':>9} "
+    head = (f"{'seeds':>5} {'mode':>10} {'envs':>5} {'rnn':>5} {'uavs':>4} {'compile s':>9} "
             f"{'steps/s':>9} {'per seed':>9} {'GFLOP/s':>8} {'of peak':>7}")
     print(head)
     rows = []
     for case in cases(args.quick):
         r = measure(case, args.updates, args.repeats)
         rows.append(r)
-        print(f"{r['num_seeds']:>5} {r['seed_mode']:>5} {r['num_envs']:>5} {r['rnn']:>5} "
+        print(f"{r['num_seeds']:>5} {r['seed_mode']:>10} {r['num_envs']:>5} {r['rnn']:>5} "
               f"{r['env.num_uavs']:>4} {r['compile_s']:>9.1f} {r['env_steps_per_s']:>9,.0f} "
               f"{r['env_steps_per_s_per_seed']:>9,.0f} {r['gflops_per_s']:>8.1f} "
               f"{r['gflops_per_s'] / args.peak_gflops:>7.0%}", flush=True)

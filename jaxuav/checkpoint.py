@@ -70,6 +70,17 @@ def save(mgr: ocp.CheckpointManager, step: int, state: Any, config_dict: dict) -
     mgr.wait_until_finished()
 
 
+def check_complete(mgr: ocp.CheckpointManager, step: int) -> None:
+    """Raise CheckpointError if the step's directory lacks its commit markers (a save that
+    never finished, or files removed since)."""
+    step_dir = Path(mgr.directory) / str(step)
+    missing = [str(p.relative_to(step_dir)) for p in
+               (step_dir / "commit_success.txt", step_dir / "state" / "commit_success.txt",
+                step_dir / "meta" / "commit_success.txt") if not p.exists()]
+    if missing:
+        raise CheckpointError(f"checkpoint {step}: incomplete, missing {', '.join(missing)}")
+
+
 def read_meta(mgr: ocp.CheckpointManager, step: int) -> dict:
     return mgr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore())).meta
 

@@ -43,7 +43,8 @@ class Config:
     # Run.
     seed: int = 0
     num_seeds: int = 1  # independent seeds trained in one program
-    seed_mode: Literal["auto", "vmap", "map"] = "auto"  # auto: map on CPU, vmap on GPU
+    seed_mode: Literal["auto", "vmap", "map", "sequential"] = "auto"  # auto: sequential on
+    #   CPU (host loop over seeds, one compiled single-seed program), vmap on GPU
     total_timesteps: int = 2_000_000  # env steps per seed (one env step moves all UAVs)
     num_envs: int = 16  # rollout threads
     num_steps: int = 200  # rollout length per update (steps per env)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import signal
 import sys
 import time
@@ -27,6 +28,9 @@ from jaxuav.config import Config, ConfigError, from_dict, load
 from jaxuav.train import RunnerState, Trainer
 
 LOSS_KEYS = ("actor_loss", "value_loss", "entropy", "approx_kl", "grad_norm")
+# Test-only fault injection: after this many updates the parameters are poisoned with NaN, as
+# a numerical blow-up inside the compiled step would, to exercise the non-finite stop.
+FAULT_ENV = "JAXUAV_TEST_NAN_AFTER_UPDATE"
 
 
 def seed_keys(config: Config) -> jax.Array:
@@ -37,17 +41,35 @@ def seed_keys(config: Config) -> jax.Array:
 def seed_mode(config: Config) -> str:
     if config.seed_mode != "auto":
         return config.seed_mode
-    # On CPU, vmapping seeds runs slower in total than one seed at a time (measured); the
-    # sequential map keeps the cost per seed at that of a single run. GPUs gain from vmap.
-    return "vmap" if jax.default_backend() == "gpu" else "map"
+    # On CPU, one program over all seeds (vmap, or lax.map inside the program) was measured
+    # slower in total than the seeds one after another (see benchmarks/RESULTS.md); GPUs gain
+    # from vmap.
+    return "vmap" if jax.default_backend() == "gpu" else "sequential"
 
 
-def make_chunk(trainer: Trainer, mode: str, num_updates: int):
-    """Jitted: RunnerState batched over seeds -> (state, metrics (seeds, num_updates))."""
-    def one(state):
-        return trainer.run(state, num_updates)
-    batched = jax.vmap(one) if mode == "vmap" else (lambda s: jax.lax.map(one, s))
-    return jax.jit(batched, donate_argnums=0)
+class Chunk:
+    """num_updates updates of every seed: RunnerState batched over seeds -> (state, metrics
+    with leading axes (seeds, num_updates)). vmap and map compile one program over all seeds;
+    sequential compiles the single-seed program once and runs it for each seed in turn."""
+
+    def __init__(self, trainer: Trainer, mode: str, num_updates: int, state: RunnerState):
+        def one(s):
+            return trainer.run(s, num_updates)
+
+        self.mode = mode
+        if mode == "sequential":
+            single = jax.tree.map(lambda x: x[0], state)
+            self._fn = jax.jit(one, donate_argnums=0).lower(single).compile()
+        else:
+            batched = jax.vmap(one) if mode == "vmap" else (lambda s: jax.lax.map(one, s))
+            self._fn = jax.jit(batched, donate_argnums=0).lower(state).compile()
+
+    def __call__(self, state: RunnerState):
+        if self.mode != "sequential":
+            return self._fn(state)
+        seeds = jax.tree.leaves(state)[0].shape[0]
+        outs = [self._fn(jax.tree.map(lambda x: x[i], state)) for i in range(seeds)]
+        return jax.tree.map(lambda *xs: jnp.stack(xs), *outs)
 
 
 class _Interrupt:
@@ -157,9 +179,11 @@ def run_training(config_path: str | None, overrides: list[str], out: str | None 
     with _Interrupt() as interrupt, metrics_path.open("a") as log:
         while done_updates < stop_at:
             n = min(chunk, stop_at - done_updates)
+            if os.environ.get(FAULT_ENV) and done_updates >= int(os.environ[FAULT_ENV]):
+                state = state.replace(params=jax.tree.map(lambda x: x * jnp.nan, state.params))
             if n not in chunks:
                 t0 = time.perf_counter()
-                chunks[n] = make_chunk(trainer, mode, n).lower(state).compile()
+                chunks[n] = Chunk(trainer, mode, n, state)
                 compile_s += time.perf_counter() - t0
             t0 = time.perf_counter()
             new_state, metrics = chunks[n](state)
@@ -209,6 +233,7 @@ def _restore_latest(mgr, template: RunnerState, config_dict: dict):
     errors = []
     for step in steps:
         try:
+            checkpoint.check_complete(mgr, step)
             return checkpoint.restore(mgr, step, template, config_dict), step
         except checkpoint.CheckpointError as err:
             errors.append(str(err))

@@ -1347,3 +1347,31 @@ def test_no_wind_steps_do_not_depend_on_the_key(J, scene, params):
     out = do_step(J, scene(), params.replace(wind_mean=jnp.asarray(w, jnp.float32)))
     np.testing.assert_allclose(out.s.vel[0], w * 0.5, rtol=1e-5)
     np.testing.assert_allclose(out.s.pos[0], DEFAULT_POS[0] + w * 0.25, rtol=1e-6)
+
+
+@given(pos=hnp.arrays(np.float32, (N, 3), elements=st.floats(0.0, 1.0, width=32)),
+       vel=hnp.arrays(np.float32, (N, 3), elements=st.floats(-1.0, 1.0, width=32)),
+       status=hnp.arrays(np.int8, (N,), elements=st.integers(0, 2)),
+       action=hnp.arrays(np.float32, (N, 3),
+                         elements=st.floats(width=32, allow_nan=True, allow_infinity=True)))
+@settings(max_examples=60)
+def test_random_valid_states_and_arbitrary_actions_keep_the_constraints(
+        J, base_state, params, pos, vel, status, action):
+    size, ceiling = float(params.arena_size), float(params.ceiling)
+    s = base_state.replace(
+        pos=jnp.asarray(pos * np.array([size, size, ceiling], np.float32)),
+        vel=jnp.asarray(vel * np.array([8.0, 8.0, 4.0], np.float32)),  # within the limits
+        arrived=jnp.asarray(status == 1), crashed=jnp.asarray(status == 2))
+    out = do_step(J, s, params, action)
+    p, v = out.s.pos, out.s.vel
+    assert np.isfinite(p).all() and np.isfinite(v).all() and np.isfinite(out.obs).all()
+    assert np.isfinite(out.reward).all()
+    assert (p >= 0).all() and (p[:, :2] <= size).all() and (p[:, 2] <= ceiling).all()
+    assert (np.hypot(v[:, 0], v[:, 1]) <= float(params.max_speed_h) + 1e-3).all()
+    assert (np.abs(v[:, 2]) <= float(params.max_speed_v) + 1e-3).all()
+    stopped = status > 0
+    np.testing.assert_array_equal(p[stopped], np.asarray(s.pos)[stopped])  # stay put
+    assert (v[stopped] == 0).all()
+    assert (out.s.arrived | ~np.asarray(s.arrived)).all()  # absorbing
+    assert (out.s.crashed | ~np.asarray(s.crashed)).all()
+    assert (out.info["action_nonfinite"] == (~np.isfinite(action)).sum(-1)).all()

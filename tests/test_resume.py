@@ -131,3 +131,57 @@ def test_foreign_checkpoint_is_refused_with_the_difference(finished_run, tmp_pat
     assert proc.returncode != 0
     assert "different config" in proc.stderr and "env" in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def _latest_state_restores(run_dir, step):
+    return final_arrays(run_dir, step)
+
+
+def test_deleted_commit_marker_falls_back(finished_run, tmp_path):
+    run_dir = _copy(finished_run, tmp_path)
+    (run_dir / "checkpoints" / "8" / "commit_success.txt").unlink()
+    proc = train("--resume", str(run_dir), "--no-progress", "--max-updates", "0")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "checkpoint 8: incomplete, missing commit_success.txt" in proc.stderr
+    assert "at update 4" in proc.stdout
+
+
+def test_stray_temporary_directory_is_ignored(finished_run, tmp_path):
+    run_dir = _copy(finished_run, tmp_path)
+    stray = run_dir / "checkpoints" / "12.orbax-checkpoint-tmp-1234567"
+    (stray / "state").mkdir(parents=True)
+    (stray / "state" / "junk").write_bytes(b"\0" * 100)
+    proc = train("--resume", str(run_dir), "--no-progress", "--max-updates", "0")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "at update 8" in proc.stdout
+
+
+def test_other_format_version_is_refused_by_name(finished_run, tmp_path):
+    run_dir = _copy(finished_run, tmp_path)
+    for step in (4, 8):
+        meta = run_dir / "checkpoints" / str(step) / "meta" / "metadata"
+        data = json.loads(meta.read_text())
+        data["format_version"] = 99
+        meta.write_text(json.dumps(data))
+    proc = train("--resume", str(run_dir), "--no-progress")
+    assert proc.returncode == 2
+    assert "checkpoint 8: format version 99" in proc.stderr
+    assert "checkpoint 4: format version 99" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_non_finite_values_stop_the_run_and_keep_the_last_good_checkpoint(tmp_path):
+    run_dir = tmp_path / "run"
+    env = dict(os.environ, JAXUAV_TEST_NAN_AFTER_UPDATE="4")
+    proc = subprocess.run([sys.executable, "-m", "jaxuav.train", *SMOKE, "--out", str(run_dir)],
+                          capture_output=True, text=True, timeout=600, env=env)
+    assert proc.returncode == 3, proc.stderr[-2000:]
+    assert "became non-finite at update 5" in proc.stderr
+    assert "last good checkpoint (update 4)" in proc.stderr
+    assert [r["update"] for r in rows(run_dir)] == [1, 2, 3, 4]
+    saved = sorted(int(p.name) for p in (run_dir / "checkpoints").iterdir() if p.name.isdigit())
+    assert saved == [4]
+    arrays = final_arrays(run_dir, 4)
+    assert all(np.isfinite(v).all() for k, v in arrays.items() if v.dtype.kind == "f")
+    resumed = train("--resume", str(run_dir), "--no-progress")
+    assert resumed.returncode == 0, resumed.stderr[-2000:]

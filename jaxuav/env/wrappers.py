@@ -20,12 +20,17 @@ class EpisodeStats:
     length: jax.Array  # () int32 steps
     crash_causes: jax.Array  # (3,) int32: ground, obstacle, UAV-UAV crashes so far
     min_separation: jax.Array  # () m, smallest separation between flying UAVs so far
+    path_length: jax.Array  # (N,) m flown by each UAV
+    arrival_step: jax.Array  # (N,) int32 step at which each UAV arrived, -1 if not (yet)
+    fence_contacts: jax.Array  # () int32 UAV-steps pushed back by the geofence
 
     @classmethod
-    def zero(cls) -> "EpisodeStats":
+    def zero(cls, num_uavs: int) -> "EpisodeStats":
         return cls(returns=jnp.zeros(()), components=jnp.zeros(3), length=jnp.zeros((), jnp.int32),
                    crash_causes=jnp.zeros(3, jnp.int32),
-                   min_separation=jnp.full((), jnp.inf, jnp.float32))
+                   min_separation=jnp.full((), jnp.inf, jnp.float32),
+                   path_length=jnp.zeros(num_uavs), arrival_step=jnp.full(num_uavs, -1, jnp.int32),
+                   fence_contacts=jnp.zeros((), jnp.int32))
 
 
 @struct.dataclass
@@ -49,7 +54,9 @@ class AutoResetWrapper:
       "episode_done" () bool: an episode ended at this step, and "episode" its statistics:
           return, components (3,), length, arrivals (fraction of UAVs at target), crashes
           (fraction crashed), crash_causes (3,) counts, coverage (fraction of the grid),
-          success (every UAV arrived), min_separation (m). Valid where episode_done.
+          success (every UAV arrived), min_separation (m), path_length (N,) m per UAV,
+          arrival_step (N,) step of arrival or -1, fence_contacts (UAV-steps at the geofence).
+          Valid where episode_done.
     plus everything the wrapped env puts in info.
     """
 
@@ -61,7 +68,7 @@ class AutoResetWrapper:
 
     def reset(self, key: jax.Array, params: EnvParams) -> tuple[jax.Array, AutoResetState]:
         obs, state = self.env.reset(key, params)
-        return obs, AutoResetState(env_state=state, stats=EpisodeStats.zero())
+        return obs, AutoResetState(env_state=state, stats=EpisodeStats.zero(self.env.num_uavs))
 
     def global_state(self, state: AutoResetState, params: EnvParams) -> jax.Array:
         return self.env.global_state(state.env_state, params)
@@ -79,6 +86,10 @@ class AutoResetWrapper:
             length=s.length + 1,
             crash_causes=s.crash_causes + crash_causes,
             min_separation=jnp.minimum(s.min_separation, info["min_separation"]),
+            path_length=s.path_length + jnp.linalg.norm(env_state.pos - state.env_state.pos,
+                                                        axis=-1),
+            arrival_step=jnp.where(info["arrived_now"], s.length + 1, s.arrival_step),
+            fence_contacts=s.fence_contacts + jnp.sum(info["fence"], dtype=jnp.int32),
         )
         episode_done = info["terminated"] | info["truncated"]
         info["final_obs"] = obs
@@ -94,6 +105,9 @@ class AutoResetWrapper:
             "coverage": info["coverage"],
             "success": jnp.all(env_state.arrived),
             "min_separation": stats.min_separation,
+            "path_length": stats.path_length,
+            "arrival_step": stats.arrival_step,
+            "fence_contacts": stats.fence_contacts,
         }
         # A fresh scenario is drawn on every step and kept only where an episode ended (vmap
         # turns any branch into a select). Observing the selected state once, instead of both
@@ -103,7 +117,7 @@ class AutoResetWrapper:
         pick = lambda new, old: jax.lax.select(  # noqa: E731
             jnp.broadcast_to(episode_done, old.shape), new, old)
         env_state = jax.tree.map(pick, reset_state, env_state)
-        stats = jax.tree.map(pick, EpisodeStats.zero(), stats)
+        stats = jax.tree.map(pick, EpisodeStats.zero(self.env.num_uavs), stats)
         obs = self.env.observe(env_state, params)
         # Same subexpression as obs for UAVEnv: XLA computes the observation once.
         info["global_state"] = self.env.global_state(env_state, params)

@@ -12,6 +12,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from jaxuav.networks.init import orthogonal
 from jaxuav.networks.recurrent import Hidden, RecurrentCore
 
 _ACTIVATIONS = {"relu": nn.relu, "tanh": nn.tanh}
@@ -28,12 +29,12 @@ class Torso(nn.Module):
     @nn.compact
     def __call__(self, hidden: Hidden, x: jax.Array, resets: jax.Array):
         act = _ACTIVATIONS[self.activation]
-        x = act(nn.Dense(self.fc_size, kernel_init=nn.initializers.orthogonal(2 ** 0.5))(x))
+        x = act(nn.Dense(self.fc_size, kernel_init=orthogonal(2 ** 0.5))(x))
         if self.cell is None:
-            x = act(nn.Dense(self.rnn_size, kernel_init=nn.initializers.orthogonal(2 ** 0.5))(x))
+            x = act(nn.Dense(self.rnn_size, kernel_init=orthogonal(2 ** 0.5))(x))
         else:
             x, hidden = RecurrentCore(self.cell, self.rnn_size)(hidden, x, resets)
-        x = act(nn.Dense(self.fc_size, kernel_init=nn.initializers.orthogonal(2 ** 0.5))(x))
+        x = act(nn.Dense(self.fc_size, kernel_init=orthogonal(2 ** 0.5))(x))
         return x, hidden
 
 
@@ -55,7 +56,7 @@ class Actor(nn.Module):
     def __call__(self, hidden: Hidden, obs: jax.Array, resets: jax.Array):
         x, hidden = Torso(self.fc_size, self.rnn_size, self.cell, self.activation)(
             hidden, obs, resets)
-        mean = nn.Dense(self.action_size, kernel_init=nn.initializers.orthogonal(0.01))(x)
+        mean = nn.Dense(self.action_size, kernel_init=orthogonal(0.01))(x)
         log_std = self.param("log_std", nn.initializers.constant(self.init_log_std),
                              (self.action_size,))
         return distrax.MultivariateNormalDiag(mean, jnp.exp(log_std) * jnp.ones_like(mean)), hidden
@@ -73,5 +74,5 @@ class Critic(nn.Module):
     def __call__(self, hidden: Hidden, x: jax.Array, resets: jax.Array):
         x, hidden = Torso(self.fc_size, self.rnn_size, self.cell, self.activation)(
             hidden, x, resets)
-        value = nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0))(x)
+        value = nn.Dense(1, kernel_init=orthogonal(1.0))(x)
         return value[..., 0], hidden

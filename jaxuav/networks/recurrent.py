@@ -13,6 +13,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from jaxuav.networks.init import orthogonal
+
 Hidden = tuple  # (h, c) for an LSTM, (h,) for a GRU, () for no recurrence; each (B, H)
 
 
@@ -33,9 +35,8 @@ class RecurrentCore(nn.Module):
     @nn.compact
     def __call__(self, hidden: Hidden, x: jax.Array, resets: jax.Array):
         gates = 4 if self.cell == "lstm" else 3
-        init = nn.initializers.orthogonal()
         w_x = self.param("w_x", nn.initializers.lecun_normal(), (x.shape[-1], gates * self.size))
-        w_h = self.param("w_h", init, (self.size, gates * self.size))
+        w_h = self.param("w_h", orthogonal(), (self.size, gates * self.size))
         b = self.param("b", nn.initializers.zeros, (gates * self.size,))
         x_proj = x @ w_x + b  # (T, B, gates * H), all steps at once
         step = _lstm_step if self.cell == "lstm" else _gru_step
@@ -46,6 +47,9 @@ class RecurrentCore(nn.Module):
             carry = step(carry, xp, w_h, self.size)
             return carry, carry[0]
 
+        if x.shape[0] == 1:  # acting: one step, no loop to pay for
+            hidden, out = body(hidden, (x_proj[0], resets[0]))
+            return out[None], hidden
         hidden, outputs = jax.lax.scan(body, hidden, (x_proj, resets))
         return outputs, hidden
 
