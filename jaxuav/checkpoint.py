@@ -126,6 +126,31 @@ def restore(mgr: ocp.CheckpointManager, step: int, template: Any, config_dict: d
     return _from_saveable(restored, template)
 
 
+def restore_params(mgr: ocp.CheckpointManager, step: int, template: Any, prefix: str) -> Any:
+    """Only the arrays under `prefix` (e.g. "params.actor"), shaped like `template`, which is
+    that subtree of a RunnerState; the rest of the checkpoint (env states, optimiser) may
+    come from another version of the state and is not read into it."""
+    expected = {f"{prefix}.{_name(p)}": x for p, x in
+                jax.tree_util.tree_flatten_with_path(template)[0]}
+    try:
+        found = read_array_metadata(mgr, step)
+    except Exception as err:
+        raise CheckpointError(f"checkpoint {step}: array metadata unreadable ({err})") from err
+    bad = sorted(k for k, x in expected.items()
+                 if k not in found or tuple(found[k].shape) != tuple(x.shape))
+    if bad:
+        raise CheckpointError(f"checkpoint {step}: the networks do not match this config "
+                              f"({', '.join(bad[:4])}{' ...' if len(bad) > 4 else ''})")
+    try:
+        arrays = mgr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore()))
+    except Exception as err:
+        raise CheckpointError(f"checkpoint {step}: arrays unreadable "
+                              f"({type(err).__name__}: {str(err)[:300]})") from err
+    flat, treedef = jax.tree_util.tree_flatten_with_path(template)
+    return jax.tree_util.tree_unflatten(
+        treedef, [jax.numpy.asarray(arrays.state[f"{prefix}.{_name(p)}"]) for p, _ in flat])
+
+
 def read_array_metadata(mgr: ocp.CheckpointManager, step: int) -> dict:
     """{leaf name: metadata with .shape and .dtype} of the arrays saved at `step`."""
     return dict(mgr.item_metadata(step)["state"])

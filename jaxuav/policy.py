@@ -50,17 +50,20 @@ def load_policy(run_dir: str | Path, step: int | None = None, seed_index: int = 
     elif step not in steps:
         raise PolicyLoadError(f"{run_dir} has no checkpoint {step}; available: {steps}")
     trainer = Trainer(config)
-    template = jax.eval_shape(jax.vmap(trainer.init), seed_keys(config))
-    template = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype)
-                            if not jax.dtypes.issubdtype(s.dtype, jax.dtypes.prng_key)
-                            else jax.random.split(jax.random.key(0), s.shape[0]), template)
+    template = jax.eval_shape(jax.vmap(trainer.init), seed_keys(config)).params["actor"]
     try:
-        state = checkpoint.restore(mgr, step, template, config.to_dict())
+        checkpoint.check_complete(mgr, step)
+        meta = checkpoint.read_meta(mgr, step)
+        if meta.get("format_version") != checkpoint.FORMAT_VERSION:
+            raise checkpoint.CheckpointError(
+                f"checkpoint {step}: format version {meta.get('format_version')}, this "
+                f"jaxuav reads version {checkpoint.FORMAT_VERSION}")
+        actor = checkpoint.restore_params(mgr, step, template, "params.actor")
     except checkpoint.CheckpointError as err:
         raise PolicyLoadError(f"{run_dir}: {err}") from err
     finally:
         mgr.close()
-    actor = jax.tree.map(lambda x: x[seed_index], state.params["actor"])
+    actor = jax.tree.map(lambda x: x[seed_index], actor)
     return config, actor, step
 
 
