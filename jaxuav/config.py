@@ -312,6 +312,15 @@ def load(path: str | Path | None = None, overrides: list[str] | tuple = ()) -> C
     return build(values)
 
 
+def override(config: Config, overrides: list[str] | tuple) -> Config:
+    """`config` with `key=value` overrides applied and validated like any other config."""
+    values = _flatten(config.to_dict())
+    for text in overrides:
+        key, value = _parse_override(text)
+        values[key] = value
+    return build(values)
+
+
 def from_dict(tree: dict) -> Config:
     """Config from the nested dict of `Config.to_dict()` (e.g. a run's saved config.json)."""
     return build(_flatten(tree))

@@ -19,7 +19,7 @@ import numpy as np
 from jax.tree_util import Partial
 
 from jaxuav.baselines import random_action, reference_policy, rollout_episode, rollout_stats
-from jaxuav.config import ConfigError, from_dict
+from jaxuav.config import ConfigError, from_dict, override
 from jaxuav.policy import PolicyLoadError, initial_actor_hidden, load_policy, make_act
 from jaxuav.train import make_env
 
@@ -43,7 +43,9 @@ def mean_ci(x: np.ndarray) -> dict:
     return {"mean": float(x.mean()), "ci95": [float(x.mean() - half), float(x.mean() + half)]}
 
 
-def summarise(stats: dict, num_uavs: int) -> dict:
+def summarise(stats: dict, num_uavs: int, dt: float) -> dict:
+    arrival = np.where(stats["arrival_step"] >= 0, stats["arrival_step"] * dt, np.nan)
+    arrived_any = np.isfinite(arrival).any(-1)
     finite_sep = np.where(np.isfinite(stats["min_separation"]), stats["min_separation"], np.nan)
     causes = stats["crash_causes"] / num_uavs
     still = 1.0 - stats["arrivals"] - stats["crashes"]
@@ -61,6 +63,10 @@ def summarise(stats: dict, num_uavs: int) -> dict:
         "still_flying_rate": mean_ci(still),
         "coverage": mean_ci(stats["coverage"]),
         "episode_length": mean_ci(stats["length"]),
+        "path_length_m": mean_ci(stats["path_length"].mean(-1)),
+        "time_to_target_s": mean_ci(np.nanmean(arrival[arrived_any], -1))
+        if arrived_any.any() else None,
+        "geofence_contacts": mean_ci(stats["fence_contacts"]),
         "min_separation_m": float(np.nanmin(finite_sep)) if np.isfinite(finite_sep).any()
         else None,
         "episodes": int(len(stats["return"])),
@@ -79,12 +85,7 @@ def evaluate(run_dir: str | Path, episodes: int = 1000, step: int | None = None,
         raise ConfigError([f"{k}: the checkpoint's networks depend on it, so evaluation cannot "
                            f"change it (train a new run instead)" for k in refused])
     if changed:
-        from jaxuav.config import _flatten, build
-        values = _flatten(config.to_dict())
-        for text in changed:
-            key, value = text.split("=", 1)
-            values[key] = json.loads(value) if value[:1] in "[0123456789-." else value
-        config = build(values)
+        config = override(config, changed)
     env = make_env(config)
     params = config.env_params()
     n = config.env.num_uavs
@@ -100,7 +101,7 @@ def evaluate(run_dir: str | Path, episodes: int = 1000, step: int | None = None,
     results = {}
     for name, (fn, carry) in policies.items():
         stats = rollout_stats(env, fn, key, episodes, params, init_carry=carry)
-        results[name] = summarise(stats, n)
+        results[name] = summarise(stats, n, float(params.dt))
     out = run_dir / "eval"
     out.mkdir(exist_ok=True)
     metrics = {"run_dir": str(run_dir), "checkpoint": step, "episodes": episodes, "seed": seed,
