@@ -76,6 +76,7 @@ class Config:
     updates_per_chunk: int = 25  # updates per compiled call between progress/log/checkpoints
     checkpoint_every: int = 100  # updates between checkpoints (and always at the end)
     keep_checkpoints: int = 3
+    debug_checks: bool = False  # check every op for NaN/inf inside the compiled step (slow)
 
     env: EnvConfig = field(default_factory=EnvConfig)
 

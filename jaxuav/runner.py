@@ -22,6 +22,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.experimental import checkify
 
 from jaxuav import checkpoint
 from jaxuav.config import Config, ConfigError, from_dict, load
@@ -56,6 +57,9 @@ class Chunk:
         def one(s):
             return trainer.run(s, num_updates)
 
+        self.debug = trainer.config.debug_checks
+        if self.debug:  # every float op is checked; the first NaN/inf names its source line
+            one = checkify.checkify(one, errors=checkify.float_checks)
         self.mode = mode
         if mode == "sequential":
             single = jax.tree.map(lambda x: x[0], state)
@@ -66,10 +70,24 @@ class Chunk:
 
     def __call__(self, state: RunnerState):
         if self.mode != "sequential":
-            return self._fn(state)
+            return self._checked(self._fn(state))
         seeds = jax.tree.leaves(state)[0].shape[0]
-        outs = [self._fn(jax.tree.map(lambda x: x[i], state)) for i in range(seeds)]
+        outs = [self._checked(self._fn(jax.tree.map(lambda x: x[i], state)))
+                for i in range(seeds)]
         return jax.tree.map(lambda *xs: jnp.stack(xs), *outs)
+
+    def _checked(self, out):
+        if not self.debug:
+            return out
+        err, out = out
+        message = err.get()
+        if message:
+            raise NonFiniteError(message.splitlines()[0])
+        return out
+
+
+class NonFiniteError(RuntimeError):
+    """A debug check found a NaN or inf inside the compiled step."""
 
 
 class _Interrupt:
@@ -186,10 +204,13 @@ def run_training(config_path: str | None, overrides: list[str], out: str | None 
                 chunks[n] = Chunk(trainer, mode, n, state)
                 compile_s += time.perf_counter() - t0
             t0 = time.perf_counter()
-            new_state, metrics = chunks[n](state)
-            metrics = jax.device_get(metrics)
+            try:
+                new_state, metrics = chunks[n](state)
+                metrics = jax.device_get(metrics)
+                problem = _nonfinite(metrics, new_state, done_updates)
+            except NonFiniteError as err:
+                problem = f"debug check in updates {done_updates + 1}-{done_updates + n}: {err}"
             dt = time.perf_counter() - t0
-            problem = _nonfinite(metrics, new_state, done_updates)
             if problem:
                 print(f"\nstopped: {problem}. The last good checkpoint (update {last_saved}) "
                       f"is kept; lower lr or check the reward weights, then resume or restart.",

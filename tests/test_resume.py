@@ -185,3 +185,14 @@ def test_non_finite_values_stop_the_run_and_keep_the_last_good_checkpoint(tmp_pa
     assert all(np.isfinite(v).all() for k, v in arrays.items() if v.dtype.kind == "f")
     resumed = train("--resume", str(run_dir), "--no-progress")
     assert resumed.returncode == 0, resumed.stderr[-2000:]
+
+
+def test_debug_checks_name_the_first_non_finite_operation(tmp_path):
+    run_dir = tmp_path / "run"
+    env = dict(os.environ, JAXUAV_TEST_NAN_AFTER_UPDATE="4")
+    proc = subprocess.run([sys.executable, "-m", "jaxuav.train", *SMOKE, "--out", str(run_dir),
+                           "debug_checks=true"],
+                          capture_output=True, text=True, timeout=600, env=env)
+    assert proc.returncode == 3, proc.stderr[-2000:]
+    assert "debug check in updates 5-8" in proc.stderr and "nan" in proc.stderr.lower()
+    assert "last good checkpoint (update 4)" in proc.stderr
