@@ -3,7 +3,8 @@
 Reloads the run's own config and checkpoint (never the current defaults), rolls out N episodes
 with the policy's mean action and with sampled actions, and the same scenarios (same keys)
 with the reference controller and a random policy, then writes RUN_DIR/eval/metrics.json, a
-picture of a few episodes, and waypoint CSVs, and prints a summary table.
+picture of a few episodes, an animation of the first (episode_0.gif), and waypoint CSVs, and
+prints a summary table.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ SHAPE_KEYS = ("fc_size", "rnn_size", "rnn", "cell", "critic", "activation",
               "env.num_neighbours", "env.num_obstacles_observed", "env.patch_half")
 
 
-def _learned(act, actor_params, deterministic: bool):
+def learned_policy(act, actor_params, deterministic: bool):
     """policy_fn(key, obs, carry, done) -> (action, carry) for rollout_stats."""
     def policy(params, key, obs, hidden, done):
         if deterministic:
@@ -93,8 +94,8 @@ def evaluate(run_dir: str | Path, episodes: int = 1000, step: int | None = None,
     hidden = initial_actor_hidden(config, n)
     key = jax.random.key(seed)
     policies = {
-        "policy_mean": (_learned(act_mean, actor_params, True), hidden),
-        "policy_stochastic": (_learned(act_sample, actor_params, False), hidden),
+        "policy_mean": (learned_policy(act_mean, actor_params, True), hidden),
+        "policy_stochastic": (learned_policy(act_sample, actor_params, False), hidden),
         "reference": (reference_policy(env, params), None),
         "random": (Partial(random_action), None),
     }
@@ -115,7 +116,7 @@ def evaluate(run_dir: str | Path, episodes: int = 1000, step: int | None = None,
 
 
 def _pictures(env, params, policy, out: Path, seed: int, count: int = 3) -> None:
-    from jaxuav.plotting import plot_episode
+    from jaxuav.plotting import animate_episode, plot_episode
 
     fn, carry = policy
     (out / "waypoints").mkdir(exist_ok=True)
@@ -127,6 +128,8 @@ def _pictures(env, params, policy, out: Path, seed: int, count: int = 3) -> None
                  f"{crashed} crashed, coverage {float(np.mean(state.covered)):.0%}")
         plot_episode(traj, state, params, out / f"trajectories_{k}.png", title=title)
         write_waypoints(traj, params, out / "waypoints" / f"episode_{k}.csv")
+        if k == 0:
+            animate_episode(traj, state, params, out / "episode_0.gif")
 
 
 def write_waypoints(traj: dict, params, path: Path) -> None:

@@ -115,3 +115,66 @@ def plot_episode(traj: dict, state: EnvState, params: EnvParams, path: str | Pat
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def animate_episode(traj: dict, state: EnvState, params: EnvParams, path: str | Path,
+                    every: int = 2, trail: int = 8, fps: int = 10, dpi: int = 60) -> Path:
+    """Save a GIF of one episode seen from above to path; returns the path.
+
+    traj and state as for plot_episode. Each frame (every `every`-th step, plus the last) shows
+    the obstacles (circles), the targets (*) with their arrival radius, every UAV at its current
+    position with a trail of its last `trail` frames, arrived UAVs ringed in green and crashed
+    ones marked x in red; the title gives the step and the coverage so far.
+    """
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    pos = np.asarray(traj["pos"])
+    arrived = np.asarray(traj["arrived"])
+    crashed = np.asarray(traj["crashed"])
+    coverage = np.asarray(traj["coverage"])
+    target = np.asarray(state.target)
+    obstacles = np.asarray(state.obstacles)
+    size, ceiling = float(params.arena_size), float(params.ceiling)
+    radius = float(params.arrival_radius)
+    steps = pos.shape[0] - 1
+    n = pos.shape[1]
+    colours = _colours(n)
+    frames = list(range(0, steps + 1, max(every, 1)))
+    if frames[-1] != steps:
+        frames.append(steps)
+
+    fig, ax = plt.subplots(figsize=(5, 5))
+    for x, y, r, h in obstacles:
+        colour, _ = _obstacle_style(h, ceiling)
+        ax.add_patch(Circle((x, y), r, facecolor=colour, edgecolor="black", alpha=0.6, lw=0.8))
+    for i, colour in enumerate(colours):
+        ax.scatter(*target[i, :2], color=colour, marker="*", s=140, edgecolor="black", zorder=3)
+        ax.add_patch(Circle(target[i, :2], radius, fill=False, edgecolor=colour, ls="--"))
+    trails = [ax.plot([], [], color=c, lw=1.5, alpha=0.7)[0] for c in colours]
+    dots = ax.scatter(pos[0, :, 0], pos[0, :, 1], c=colours, s=40, zorder=4, edgecolor="black")
+    rings = ax.scatter([], [], facecolor="none", edgecolor="green", s=160, lw=2, zorder=5)
+    crosses = ax.scatter([], [], color="red", marker="x", s=120, linewidths=3, zorder=6)
+    ax.set(xlim=(0, size), ylim=(0, size), xlabel="x (m)", ylabel="y (m)", aspect="equal")
+    title = ax.set_title("")
+    fig.tight_layout()
+
+    def draw(t: int):
+        first = max(0, frames.index(t) - trail) if t in frames else 0
+        start = frames[first]
+        for i, line in enumerate(trails):
+            line.set_data(pos[start:t + 1, i, 0], pos[start:t + 1, i, 1])
+        dots.set_offsets(pos[t, :, :2])
+        done_a, done_c = arrived[t], crashed[t]
+        rings.set_offsets(pos[t, done_a, :2] if done_a.any() else np.empty((0, 2)))
+        crosses.set_offsets(pos[t, done_c, :2] if done_c.any() else np.empty((0, 2)))
+        cov = float(coverage[t - 1]) if t > 0 and len(coverage) else 0.0
+        title.set_text(f"step {t}/{steps}  coverage {cov:.0%}  "
+                       f"arrived {int(done_a.sum())}/{n}  crashed {int(done_c.sum())}")
+        return [*trails, dots, rings, crosses, title]
+
+    anim = FuncAnimation(fig, draw, frames=frames, blit=False)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    anim.save(path, writer=PillowWriter(fps=fps), dpi=dpi)
+    plt.close(fig)
+    return path
