@@ -126,7 +126,8 @@ def _pictures(env, params, policy, out: Path, seed: int, count: int = 3) -> None
         arrived, crashed = int(np.sum(state.arrived)), int(np.sum(state.crashed))
         title = (f"learned policy (mean action), episode {k}: {arrived}/{env.num_uavs} arrived, "
                  f"{crashed} crashed, coverage {float(np.mean(state.covered)):.0%}")
-        plot_episode(traj, state, params, out / f"trajectories_{k}.png", title=title)
+        name = "trajectories.png" if k == 0 else f"trajectories_{k}.png"
+        plot_episode(traj, state, params, out / name, title=title)
         write_waypoints(traj, params, out / "waypoints" / f"episode_{k}.csv")
         if k == 0:
             animate_episode(traj, state, params, out / "episode_0.gif")

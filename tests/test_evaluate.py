@@ -35,7 +35,7 @@ def test_evaluate_writes_artefacts_with_consistent_metrics(run_dir):
     assert "policy_mean" in proc.stdout and "reference" in proc.stdout
     out = run_dir / "eval"
     metrics = json.loads((out / "metrics.json").read_text())
-    assert (out / "trajectories_0.png").stat().st_size > 10_000
+    assert (out / "trajectories.png").stat().st_size > 10_000
     header = (out / "waypoints" / "episode_0.csv").read_text().splitlines()[0]
     assert header.startswith("t_s,uav,x_m,y_m,z_m,vx_mps")
     assert set(metrics["results"]) == {"policy_mean", "policy_stochastic", "reference", "random"}

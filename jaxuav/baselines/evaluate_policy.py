@@ -93,7 +93,8 @@ def rollout_episode(env, policy_fn: Callable, key: jax.Array, params: EnvParams,
 
     Runs num_steps steps (default params.max_steps), stopping the record where the episode ends.
     Returns (traj, final_state): traj["pos"] (T + 1, N, 3) m, start included; traj["arrived"],
-    traj["crashed"] (T + 1, N) bool; traj["reward"] (T,) team reward; traj["coverage"] (T,);
+    traj["crashed"] (T + 1, N) bool; traj["reward"] (T,) team reward; traj["components"] (T, 3)
+    r_time, r_safety, r_coverage (unweighted); traj["coverage"] (T,);
     T = episode length. final_state is the EnvState at the end of the episode (numpy leaves).
     """
     policy, carry = _as_recurrent(policy_fn, init_carry)
@@ -106,6 +107,7 @@ def rollout_episode(env, policy_fn: Callable, key: jax.Array, params: EnvParams,
         "arrived": record["arrived"][:length + 1],
         "crashed": record["crashed"][:length + 1],
         "reward": record["reward"][:length],
+        "components": record["components"][:length],
         "coverage": record["coverage"][:length],
     }
     return traj, final
@@ -126,7 +128,9 @@ def _episode(env, policy: Partial, key: jax.Array, params: EnvParams, init_carry
         # After the end, hold the final state (the raw env would keep counting time).
         new_state = jax.tree.map(lambda a, b: jnp.where(over, a, b), state, new_state)
         out = {"pos": new_state.pos, "arrived": new_state.arrived, "crashed": new_state.crashed,
-               "reward": jnp.where(over, 0.0, reward[0]), "coverage": info["coverage"],
+               "reward": jnp.where(over, 0.0, reward[0]),
+               "components": jnp.where(over, 0.0, info["reward_components"][0]),
+               "coverage": info["coverage"],
                "live": ~over}
         over = over | info["terminated"] | info["truncated"]
         return (obs, new_state, carry, done, over), out
@@ -138,6 +142,7 @@ def _episode(env, policy: Partial, key: jax.Array, params: EnvParams, init_carry
         "arrived": jnp.concatenate([state.arrived[None], out["arrived"]]),
         "crashed": jnp.concatenate([state.crashed[None], out["crashed"]]),
         "reward": out["reward"],
+        "components": out["components"],
         "coverage": out["coverage"],
         "length": jnp.sum(out["live"]),
     }
