@@ -26,6 +26,18 @@ def train(*args, timeout=600):
                           text=True, timeout=timeout)
 
 
+def start_training(run_dir, *overrides):
+    """A training subprocess on the smoke config, for interrupting."""
+    args = [sys.executable, "-m", "jaxuav.train", *SMOKE, "--out", str(run_dir), *overrides]
+    return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def wait_for(condition, timeout=300):
+    deadline = time.time() + timeout
+    while time.time() < deadline and not condition():
+        time.sleep(0.2)
+
+
 def rows(run_dir):
     out = []
     for line in (run_dir / "metrics.jsonl").read_text().splitlines():
@@ -77,13 +89,10 @@ def test_resume_in_a_fresh_process_is_exact(tmp_path):
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_interrupt_saves_then_resume_finishes(tmp_path, sig):
     run_dir = tmp_path / "run"
-    args = [sys.executable, "-m", "jaxuav.train", *SMOKE, "--out", str(run_dir),
-            "total_timesteps=8192", "updates_per_chunk=2", "checkpoint_every=100"]
-    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = start_training(run_dir, "total_timesteps=8192", "updates_per_chunk=2",
+                          "checkpoint_every=100")
     metrics = run_dir / "metrics.jsonl"
-    deadline = time.time() + 300
-    while time.time() < deadline and not (metrics.exists() and metrics.read_text().strip()):
-        time.sleep(0.2)
+    wait_for(lambda: metrics.exists() and metrics.read_text().strip())
     proc.send_signal(sig)
     out, err = proc.communicate(timeout=300)
     assert proc.returncode == 130, err[-2000:]
@@ -131,10 +140,6 @@ def test_foreign_checkpoint_is_refused_with_the_difference(finished_run, tmp_pat
     assert proc.returncode != 0
     assert "different config" in proc.stderr and "env" in proc.stderr
     assert "Traceback" not in proc.stderr
-
-
-def _latest_state_restores(run_dir, step):
-    return final_arrays(run_dir, step)
 
 
 def test_deleted_commit_marker_falls_back(finished_run, tmp_path):
@@ -200,14 +205,10 @@ def test_debug_checks_name_the_first_non_finite_operation(tmp_path):
 
 def test_second_interrupt_quits_at_once_and_keeps_the_last_checkpoint(tmp_path):
     run_dir = tmp_path / "run"
-    args = [sys.executable, "-m", "jaxuav.train", *SMOKE, "--out", str(run_dir),
-            "total_timesteps=16384", "updates_per_chunk=2", "checkpoint_every=2"]
-    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = start_training(run_dir, "total_timesteps=16384", "updates_per_chunk=2",
+                          "checkpoint_every=2")
     ckpts = run_dir / "checkpoints"
-    deadline = time.time() + 300
-    while time.time() < deadline and not (ckpts.exists() and any(
-            p.name.isdigit() for p in ckpts.iterdir())):
-        time.sleep(0.2)
+    wait_for(lambda: ckpts.exists() and any(p.name.isdigit() for p in ckpts.iterdir()))
     proc.send_signal(signal.SIGINT)
     time.sleep(0.3)
     proc.send_signal(signal.SIGINT)
