@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from jaxuav.config import Config, ConfigError, load
+from jaxuav.config import Config, ConfigError
 from jaxuav.env import AutoResetWrapper, UAVEnv
 from jaxuav.mappo.agent import Agent, make_agent
 from jaxuav.mappo.rollout import EnvCarry, rollout
