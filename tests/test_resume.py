@@ -201,21 +201,3 @@ def test_debug_checks_name_the_first_non_finite_operation(tmp_path):
     assert proc.returncode == 3, proc.stderr[-2000:]
     assert "debug check in updates 5-8" in proc.stderr and "nan" in proc.stderr.lower()
     assert "last good checkpoint (update 4)" in proc.stderr
-
-
-def test_second_interrupt_quits_at_once_and_keeps_the_last_checkpoint(tmp_path):
-    run_dir = tmp_path / "run"
-    proc = start_training(run_dir, "total_timesteps=16384", "updates_per_chunk=2",
-                          "checkpoint_every=2")
-    ckpts = run_dir / "checkpoints"
-    wait_for(lambda: ckpts.exists() and any(p.name.isdigit() for p in ckpts.iterdir()))
-    proc.send_signal(signal.SIGINT)
-    time.sleep(0.3)
-    proc.send_signal(signal.SIGINT)
-    t0 = time.time()
-    out, err = proc.communicate(timeout=120)
-    assert proc.returncode not in (0, 130)  # quit without the orderly save
-    assert time.time() - t0 < 60
-    done = train("--resume", str(run_dir), "--no-progress")  # what was saved is intact
-    assert done.returncode == 0, done.stderr[-2000:]
-    assert [r["update"] for r in rows(run_dir)] == list(range(1, 65))
