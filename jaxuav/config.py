@@ -19,7 +19,7 @@ from typing import Any, Literal
 from jaxuav.env.types import EnvParams
 
 ENV_SHAPE_KEYS = ("num_uavs", "num_obstacles", "grid_size", "num_neighbours",
-                  "num_obstacles_observed", "patch_half")
+                  "num_obstacles_observed", "patch_half", "num_rays")
 
 
 @dataclass(frozen=True)
@@ -32,6 +32,7 @@ class EnvConfig:
     num_neighbours: int = 3
     num_obstacles_observed: int = 3
     patch_half: int = 2
+    num_rays: int = 16  # horizontal range rays (0: none)
     # EnvParams overrides, e.g. {"max_steps": 100, "reward_weights": [1, 1, 0]}.
     params: dict = field(default_factory=dict)
 
@@ -273,7 +274,8 @@ def validate(c: Config) -> list[str]:
                  f"(num_envs x num_steps = {c.num_envs * c.num_steps})")
     e = c.env
     need(e.num_uavs >= 1, f"env.num_uavs: must be >= 1, got {e.num_uavs}")
-    for key in ("num_obstacles", "num_neighbours", "num_obstacles_observed", "patch_half"):
+    for key in ("num_obstacles", "num_neighbours", "num_obstacles_observed", "patch_half",
+                "num_rays"):
         need(getattr(e, key) >= 0, f"env.{key}: must be >= 0, got {getattr(e, key)}")
     need(e.grid_size >= 1, f"env.grid_size: must be >= 1, got {e.grid_size}")
     prm = e.params

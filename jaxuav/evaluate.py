@@ -25,7 +25,8 @@ from jaxuav.policy import PolicyLoadError, initial_actor_hidden, load_policy, ma
 from jaxuav.train import make_env
 
 SHAPE_KEYS = ("fc_size", "rnn_size", "rnn", "cell", "critic", "activation",
-              "env.num_neighbours", "env.num_obstacles_observed", "env.patch_half")
+              "env.num_neighbours", "env.num_obstacles_observed", "env.patch_half",
+              "env.num_rays")
 
 
 def learned_policy(act, actor_params, deterministic: bool):

@@ -45,7 +45,8 @@ def make_env(config: Config) -> UAVEnv:
     e = config.env
     return UAVEnv(num_uavs=e.num_uavs, num_obstacles=e.num_obstacles, grid_size=e.grid_size,
                   num_neighbours=e.num_neighbours,
-                  num_obstacles_observed=e.num_obstacles_observed, patch_half=e.patch_half)
+                  num_obstacles_observed=e.num_obstacles_observed, patch_half=e.patch_half,
+                  num_rays=e.num_rays)
 
 
 def make_optimizer(config: Config) -> optax.GradientTransformation:

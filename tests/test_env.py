@@ -69,8 +69,9 @@ def obs_layout(env):
     neigh = 14
     obst = neigh + 7 * k
     patch = obst + 6 * l_
-    return SimpleNamespace(neigh=neigh, obst=obst, patch=patch,
-                           end=patch + (2 * env.patch_half + 1) ** 2)
+    rays = patch + (2 * env.patch_half + 1) ** 2
+    return SimpleNamespace(neigh=neigh, obst=obst, patch=patch, end=rays, rays=rays,
+                           total=rays + env.num_rays)
 
 
 def footprint_cells(positions, params, grid):
@@ -545,8 +546,11 @@ def test_rollout_observations_bounded_and_consistent(rollout, env):
                                    atol=1e-4)
         assert np.all((o[..., 13] >= 0.0) & (o[..., 13] <= 1.0))
         masks = np.concatenate([o[..., lay.neigh + 6:lay.obst:7],
-                                o[..., lay.obst + 5:lay.patch:6], o[..., lay.patch:]], -1)
+                                o[..., lay.obst + 5:lay.patch:6], o[..., lay.patch:lay.end]],
+                               -1)
         assert np.all((masks == 0.0) | (masks == 1.0))
+        assert lay.total == o.shape[-1]
+        assert np.all((o[..., lay.rays:] >= 0.0) & (o[..., lay.rays:] <= 1.0))
         n_rel = o[..., lay.neigh:lay.obst].reshape(o.shape[:-1] + (env.num_neighbours, 7))
         vis = n_rel[..., 6] == 1.0
         assert np.all(np.linalg.norm(n_rel[..., 0:3], axis=-1)[vis] < 1.0 + 1e-5)
@@ -1112,7 +1116,7 @@ def sized(request):
 def test_observation_size_independent_of_num_uavs(sized):
     obs, _, rew, done, info = sized.out
     n, env = sized.n, sized.env
-    assert env.obs_size == UAVEnv(num_uavs=4).obs_size == 78
+    assert env.obs_size == UAVEnv(num_uavs=4).obs_size == 94
     assert obs.shape == (n, env.obs_size) and obs.dtype == np.float32
     assert rew.shape == (n,) and rew.dtype == np.float32
     assert done.shape == (n,) and done.dtype == bool
@@ -1215,7 +1219,7 @@ def test_obstacle_visibility(J, scene, params, env):
 
 @pytest.mark.parametrize("shape", [dict(num_uavs=1, num_obstacles=0),
                                    dict(num_uavs=2, num_neighbours=0, num_obstacles_observed=0,
-                                        patch_half=0),
+                                        patch_half=0, num_rays=0),
                                    dict(num_uavs=8, num_neighbours=7, num_obstacles_observed=8)])
 def test_unusual_shapes_work(shape):
     env = UAVEnv(**shape)
@@ -1375,3 +1379,34 @@ def test_random_valid_states_and_arbitrary_actions_keep_the_constraints(
     assert (out.s.arrived | ~np.asarray(s.arrived)).all()  # absorbing
     assert (out.s.crashed | ~np.asarray(s.crashed)).all()
     assert (out.info["action_nonfinite"] == (~np.isfinite(action)).sum(-1)).all()
+
+
+def test_range_rays_match_marching_along_each_ray():
+    """Each ray's reading equals the first point, marching 5 cm at a time, that is inside a
+    cylinder taller than the UAV (radius grown by uav_radius) or outside the arena."""
+    env = UAVEnv(num_uavs=8, num_rays=16)
+    p = env.default_params
+    _, state = jax.jit(env.reset)(jax.random.key(11), p)
+    k_xy, k_z = jax.random.split(jax.random.key(12))
+    xy = jax.random.uniform(k_xy, (8, 2), minval=40.0, maxval=160.0)
+    xy = xy.at[0].set(state.obstacles[0, :2])  # over (or in) an obstacle's footprint
+    xy = xy.at[1].set(jnp.array([3.0, 100.0]))  # next to a wall
+    z = jax.random.uniform(k_z, (8,), minval=5.0, maxval=55.0)
+    state = state.replace(pos=jnp.concatenate([xy, z[:, None]], -1))
+    rays = np.asarray(jax.jit(env.observe)(state, p))[:, -16:] * p.sensing_radius
+
+    obstacles = np.asarray(state.obstacles)
+    s = np.arange(0.0, p.sensing_radius + 0.05, 0.05)
+    for i, (x, y, alt) in enumerate(np.asarray(state.pos)):
+        for k in range(16):
+            angle = 2 * np.pi * k / 16
+            px, py = x + s * np.cos(angle), y + s * np.sin(angle)
+            blocked = (px < 0) | (px > p.arena_size) | (py < 0) | (py > p.arena_size)
+            for ox, oy, r, h in obstacles:
+                if alt < h:
+                    blocked |= np.hypot(px - ox, py - oy) < r + p.uav_radius
+            want = s[np.argmax(blocked)] if blocked.any() else p.sensing_radius
+            assert abs(rays[i, k] - want) < 0.06, (i, k, rays[i, k], want)
+    if z[0] < obstacles[0, 3]:  # UAV 0, on obstacle 0's axis below its top, reads 0 all round
+        np.testing.assert_array_equal(rays[0], 0.0)
+    assert rays[1, 8] == pytest.approx(3.0, abs=1e-4)  # ray 8 points along -x, to the wall

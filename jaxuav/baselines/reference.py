@@ -78,10 +78,11 @@ class ObsView(NamedTuple):
     ob_centre: jax.Array  # (..., L, 2) m, horizontal position of the axis relative to the UAV
     ob_visible: jax.Array  # (..., L) bool
     coverage_patch: jax.Array  # (..., P * P) 1 = covered or outside the arena
+    rays: jax.Array  # (..., R) m, free horizontal distance along each range ray
 
 
 def decode_obs(obs: jax.Array, params: EnvParams, num_neighbours: int,
-               num_obstacles_observed: int) -> ObsView:
+               num_obstacles_observed: int, num_rays: int) -> ObsView:
     """Split and unscale obs (..., obs_size) into an `ObsView`."""
     k, m = num_neighbours, num_obstacles_observed
     pos_scale = jnp.stack([params.arena_size / 2, params.arena_size / 2, params.ceiling / 2])
@@ -112,7 +113,8 @@ def decode_obs(obs: jax.Array, params: EnvParams, num_neighbours: int,
         ob_radius=ob[..., 4] * r,
         ob_centre=to_axis * (surface + ob[..., 4] * r)[..., None],
         ob_visible=ob[..., 5] > 0.5,
-        coverage_patch=obs[..., patch_start:],
+        coverage_patch=obs[..., patch_start:obs.shape[-1] - num_rays],
+        rays=obs[..., obs.shape[-1] - num_rays:] * r,
     )
 
 
@@ -188,15 +190,16 @@ def _wall_distance(pos_h: jax.Array, rays: jax.Array, lo: float, hi: jax.Array) 
 
 
 def reference_action(obs: jax.Array, params: EnvParams, num_neighbours: int = 3,
-                     num_obstacles_observed: int = 3,
+                     num_obstacles_observed: int = 3, num_rays: int = 16,
                      config: ReferenceConfig = ReferenceConfig()) -> jax.Array:
     """Reference actions (N, 3) in [-1, 1] from local observations obs (N, obs_size).
 
-    num_neighbours and num_obstacles_observed must match the env's (they locate the slots).
+    num_neighbours, num_obstacles_observed and num_rays must match the env's (they locate the
+    slots). The rule reads only the slots, not the range rays.
     Works on any leading shape; every UAV uses only its own row. See the module docstring.
     """
     c = config
-    o = decode_obs(obs, params, num_neighbours, num_obstacles_observed)
+    o = decode_obs(obs, params, num_neighbours, num_obstacles_observed, num_rays)
     z = o.pos[..., 2]
     vel_h = o.vel[..., :2]
     speed_h = _norm(vel_h)
@@ -292,10 +295,11 @@ def reference_action(obs: jax.Array, params: EnvParams, num_neighbours: int = 3,
 
 
 @functools.lru_cache(maxsize=None)
-def _policy(num_neighbours: int, num_obstacles_observed: int) -> Callable:
+def _policy(num_neighbours: int, num_obstacles_observed: int, num_rays: int) -> Callable:
     """One function object per slot layout, so compiled rollouts are reused."""
     def policy(params: EnvParams, config: ReferenceConfig, key: jax.Array, obs: jax.Array):
-        return reference_action(obs, params, num_neighbours, num_obstacles_observed, config)
+        return reference_action(obs, params, num_neighbours, num_obstacles_observed, num_rays,
+                                config)
     return policy
 
 
@@ -306,7 +310,8 @@ def reference_policy(env, params: EnvParams, config: ReferenceConfig = Reference
     A `jax.tree_util.Partial`: params and config are traced, so changing them does not recompile
     a rollout.
     """
-    return Partial(_policy(env.num_neighbours, env.num_obstacles_observed), params, config)
+    return Partial(_policy(env.num_neighbours, env.num_obstacles_observed, env.num_rays), params,
+                   config)
 
 
 def random_action(key: jax.Array, obs: jax.Array) -> jax.Array:

@@ -13,9 +13,40 @@ NEIGHBOUR_SIZE = 7  # relative position, relative velocity, visible
 OBSTACLE_SIZE = 6  # vector to surface (x, y), surface distance, height above UAV, radius, visible
 
 
-def obs_size(num_neighbours: int, num_obstacles_observed: int, patch_half: int) -> int:
+def obs_size(num_neighbours: int, num_obstacles_observed: int, patch_half: int,
+             num_rays: int = 0) -> int:
     return (SELF_SIZE + NEIGHBOUR_SIZE * num_neighbours + OBSTACLE_SIZE * num_obstacles_observed
-            + (2 * patch_half + 1) ** 2)
+            + (2 * patch_half + 1) ** 2 + num_rays)
+
+
+def range_rays(state: EnvState, params: EnvParams, num_rays: int) -> jax.Array:
+    """(N, R) horizontal range sensor: free distance / sensing radius along R headings.
+
+    Ray k points along the world-frame heading 2 pi k / R (ray 0 along +x, counter-clockwise)
+    from the UAV's position at its altitude. It stops at the first cylinder the UAV is below the
+    top of (radius grown by uav_radius, so 0 means touching), or at a side wall of the arena,
+    and reads 1 when nothing is within the sensing radius. Unlike the obstacle slots it sees
+    every obstacle, so overlapping cylinders leave no gap unseen.
+    """
+    angle = 2.0 * jnp.pi * jnp.arange(num_rays) / num_rays
+    heading = jnp.stack([jnp.cos(angle), jnp.sin(angle)], -1)  # (R, 2)
+    xy, z = state.pos[:, :2], state.pos[:, 2]
+    rel = xy[:, None, :] - state.obstacles[None, :, :2]  # (N, M, 2), UAV relative to the axis
+    radius = state.obstacles[None, :, 2] + params.uav_radius
+    tall = z[:, None] < state.obstacles[None, :, 3]  # (N, M): can be hit at this altitude
+    # Ray p + s u meets the circle |p + s u - c| = r at s = -b -+ sqrt(b^2 - c2).
+    b = jnp.einsum("nmk,rk->nmr", rel, heading)
+    c2 = (jnp.sum(rel * rel, -1) - radius * radius)[..., None]  # < 0: inside the footprint
+    disc = b * b - c2
+    entry = -b - jnp.sqrt(jnp.maximum(disc, 0.0))
+    hit = tall[..., None] & (disc >= 0.0) & (entry >= 0.0)
+    obstacle = jnp.where(tall[..., None] & (c2 < 0.0), 0.0, jnp.where(hit, entry, jnp.inf))
+    # Side walls: the distance along u to x = 0 or S, and to y = 0 or S.
+    safe = jnp.where(jnp.abs(heading) > 1e-6, heading, 1e-6)
+    wall = jnp.where(heading[None] > 0, params.arena_size - xy[:, None, :], -xy[:, None, :])
+    wall = jnp.min(jnp.where(jnp.abs(heading[None]) > 1e-6, wall / safe[None], jnp.inf), -1)
+    free = jnp.minimum(jnp.min(obstacle, axis=1, initial=jnp.inf), wall)  # (N, R)
+    return jnp.clip(free / params.sensing_radius, 0.0, 1.0)
 
 
 def _nearest(dist: jax.Array, visible: jax.Array, k: int) -> tuple[jax.Array, jax.Array]:
@@ -46,7 +77,7 @@ def _take(values: jax.Array, idx: jax.Array, mask: jax.Array) -> jax.Array:
 
 
 def observe(state: EnvState, params: EnvParams, num_neighbours: int,
-            num_obstacles_observed: int, patch_half: int) -> jax.Array:
+            num_obstacles_observed: int, patch_half: int, num_rays: int = 0) -> jax.Array:
     """(N, obs_size) float32 local observations; see UAVEnv's docstring for every entry."""
     n = state.pos.shape[0]
     half_arena = params.arena_size / 2.0
@@ -103,6 +134,7 @@ def observe(state: EnvState, params: EnvParams, num_neighbours: int,
         neighbours.reshape(n, -1),
         obstacles.reshape(n, -1),
         cover,
+        range_rays(state, params, num_rays),
     ], axis=-1).astype(jnp.float32)
 
 

@@ -19,9 +19,9 @@ class UAVEnv:
     `EnvParams` (`env.default_params`) and can change without recompiling.
 
     Shapes: N = num_uavs, M = num_obstacles, G = grid_size, K = num_neighbours,
-    L = num_obstacles_observed, P = 2 * patch_half + 1.
+    L = num_obstacles_observed, P = 2 * patch_half + 1, R = num_rays.
 
-    Observation (N, obs_size) float32, obs_size = 14 + 7 K + 6 L + P^2 (78 by default),
+    Observation (N, obs_size) float32, obs_size = 14 + 7 K + 6 L + P^2 + R (94 by default),
     independent of N. For each UAV, in order:
       [0:3]   own position: x / (S/2) - 1, y / (S/2) - 1, z / (H/2) - 1  (S arena side, H ceiling)
       [3:6]   own velocity: vx / v_h, vy / v_h, vz / v_v  (speed limits)
@@ -43,6 +43,10 @@ class UAVEnv:
               Over an obstacle (negative distance) the vector points away from its axis.
       then P x P cells of the team coverage map centred on the UAV's cell (row-major in x, y):
               1 = covered or outside the arena, 0 = still to cover.
+      then R range rays: the free horizontal distance / sensing radius along the world-frame
+              headings 2 pi k / R (k = 0: +x, counter-clockwise), to the first cylinder the UAV
+              is below the top of (radius grown by uav_radius) or to a side wall; 1 = nothing
+              within the sensing radius, 0 = touching or over a taller obstacle's footprint.
 
     Action (N, 3) float32 in [-1, 1]: acceleration command per axis, times `max_accel`. Non-finite
     entries are replaced by 0 and out-of-range ones clipped; both are counted in
@@ -95,11 +99,12 @@ class UAVEnv:
     """
 
     def __init__(self, num_uavs: int = 4, num_obstacles: int = 8, grid_size: int = 20,
-                 num_neighbours: int = 3, num_obstacles_observed: int = 3, patch_half: int = 2):
+                 num_neighbours: int = 3, num_obstacles_observed: int = 3, patch_half: int = 2,
+                 num_rays: int = 16):
         for name, value, low in [("num_uavs", num_uavs, 1), ("num_obstacles", num_obstacles, 0),
                                  ("grid_size", grid_size, 1), ("num_neighbours", num_neighbours, 0),
                                  ("num_obstacles_observed", num_obstacles_observed, 0),
-                                 ("patch_half", patch_half, 0)]:
+                                 ("patch_half", patch_half, 0), ("num_rays", num_rays, 0)]:
             if not isinstance(value, int) or isinstance(value, bool) or value < low:
                 raise ValueError(f"UAVEnv: {name} must be an int >= {low}, got {value!r}")
         self.num_uavs = num_uavs
@@ -108,6 +113,7 @@ class UAVEnv:
         self.num_neighbours = num_neighbours
         self.num_obstacles_observed = num_obstacles_observed
         self.patch_half = patch_half
+        self.num_rays = num_rays
 
     # ----------------------------------------------------------------------------------- sizes
     @property
@@ -116,7 +122,8 @@ class UAVEnv:
 
     @property
     def obs_size(self) -> int:
-        return sensing.obs_size(self.num_neighbours, self.num_obstacles_observed, self.patch_half)
+        return sensing.obs_size(self.num_neighbours, self.num_obstacles_observed, self.patch_half,
+                                self.num_rays)
 
     @property
     def action_size(self) -> int:
@@ -149,7 +156,7 @@ class UAVEnv:
 
     def observe(self, state: EnvState, params: EnvParams) -> jax.Array:
         return sensing.observe(state, params, self.num_neighbours, self.num_obstacles_observed,
-                               self.patch_half)
+                               self.patch_half, self.num_rays)
 
     def global_state(self, state: EnvState, params: EnvParams) -> jax.Array:
         """(N, global_state_size): joint observation + status of all UAVs, plus agent id."""
