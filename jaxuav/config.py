@@ -63,7 +63,9 @@ class Config:
     lr: float = 1e-3
     anneal_lr: bool = True
     update_epochs: int = 4
-    num_minibatches: int = 4  # minibatches of whole env sequences (never split in time)
+    num_minibatches: int = 4  # minibatches of whole training sequences (never split in time)
+    chunk_length: int = 10  # steps per recurrent training sequence (stored hidden state at
+    #   each chunk start, as in MAPPO); 0: the whole rollout
     gamma: float = 0.99  # discount
     gae_lambda: float = 0.95
     clip_eps: float = 0.2  # policy ratio clip (tau in eq. 5)
@@ -89,6 +91,16 @@ class Config:
     @property
     def env_steps_per_update(self) -> int:
         return self.num_envs * self.num_steps
+
+    @property
+    def sequence_length(self) -> int:
+        """Steps per recurrent training sequence (chunk_length, or the whole rollout)."""
+        return self.chunk_length or self.num_steps
+
+    @property
+    def num_sequences(self) -> int:
+        """Training sequences per update: every env's rollout cut into chunks."""
+        return self.num_envs * (self.num_steps // max(self.sequence_length, 1))
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -266,9 +278,19 @@ def validate(c: Config) -> list[str]:
     need(c.ent_coef >= 0, f"ent_coef: must be >= 0, got {c.ent_coef}")
     need(c.vf_coef > 0, f"vf_coef: must be > 0, got {c.vf_coef}")
     need(c.max_grad_norm > 0, f"max_grad_norm: must be > 0, got {c.max_grad_norm}")
-    if c.num_envs >= 1 and c.num_minibatches >= 1 and c.num_envs % c.num_minibatches:
-        p.append(f"num_minibatches: {c.num_minibatches} does not divide num_envs={c.num_envs} "
-                 f"(minibatches are whole env sequences); use a divisor of {c.num_envs}")
+    need(c.chunk_length >= 0, f"chunk_length: must be >= 0 (0: the whole rollout), "
+                              f"got {c.chunk_length}")
+    chunks_ok = c.num_steps >= 1 and c.chunk_length >= 0
+    if chunks_ok and c.chunk_length and c.num_steps % c.chunk_length:
+        chunks_ok = False
+        p.append(f"chunk_length: {c.chunk_length} does not divide num_steps={c.num_steps}; use "
+                 f"a divisor of {c.num_steps}, or 0 for the whole rollout")
+    if chunks_ok and c.num_envs >= 1 and c.num_minibatches >= 1 \
+            and c.num_sequences % c.num_minibatches:
+        p.append(f"num_minibatches: {c.num_minibatches} does not divide the "
+                 f"{c.num_sequences} training sequences per update (num_envs={c.num_envs} x "
+                 f"{c.num_sequences // c.num_envs} chunks of {c.sequence_length} steps; "
+                 f"minibatches are whole sequences); use a divisor of {c.num_sequences}")
     if c.num_envs >= 1 and c.num_steps >= 1 and c.total_timesteps < c.num_envs * c.num_steps:
         p.append(f"total_timesteps: {c.total_timesteps} is less than one update "
                  f"(num_envs x num_steps = {c.num_envs * c.num_steps})")

@@ -77,10 +77,11 @@ def summarise(stats: dict, num_uavs: int, dt: float) -> dict:
 
 def evaluate(run_dir: str | Path, episodes: int = 1000, step: int | None = None,
              num_uavs: int | None = None, overrides: list[str] = (), seed: int = 1000,
-             pictures: bool = True) -> dict:
-    """Evaluate and write RUN_DIR/eval/; returns the metrics dict."""
+             pictures: bool = True, seed_index: int = 0) -> dict:
+    """Evaluate trained seed `seed_index` of the run and write RUN_DIR/eval/ (for index 0) or
+    RUN_DIR/eval_seed<index>/; returns the metrics dict."""
     run_dir = Path(run_dir)
-    config, actor_params, step = load_policy(run_dir, step)
+    config, actor_params, step = load_policy(run_dir, step, seed_index)
     changed = list(overrides) + ([f"env.num_uavs={num_uavs}"] if num_uavs else [])
     refused = [o.split("=")[0] for o in changed if o.split("=")[0] in SHAPE_KEYS]
     if refused:
@@ -104,9 +105,10 @@ def evaluate(run_dir: str | Path, episodes: int = 1000, step: int | None = None,
     for name, (fn, carry) in policies.items():
         stats = rollout_stats(env, fn, key, episodes, params, init_carry=carry)
         results[name] = summarise(stats, n, float(params.dt))
-    out = run_dir / "eval"
+    out = eval_dir(run_dir, seed_index)
     out.mkdir(exist_ok=True)
     metrics = {"run_dir": str(run_dir), "checkpoint": step, "episodes": episodes, "seed": seed,
+               "seed_index": seed_index, "trained_seed": config.seed + seed_index,
                "num_uavs": n, "trained_num_uavs": from_dict(
                    json.loads((run_dir / "config.json").read_text())).env.num_uavs,
                "overrides": changed, "results": results}
@@ -114,6 +116,10 @@ def evaluate(run_dir: str | Path, episodes: int = 1000, step: int | None = None,
     if pictures:
         _pictures(env, params, policies["policy_mean"], out, seed)
     return metrics
+
+
+def eval_dir(run_dir: Path, seed_index: int) -> Path:
+    return run_dir / ("eval" if seed_index == 0 else f"eval_seed{seed_index}")
 
 
 def _pictures(env, params, policy, out: Path, seed: int, count: int = 3) -> None:
@@ -171,19 +177,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--episodes", type=int, default=1000)
     ap.add_argument("--num-uavs", type=int, help="evaluate with another number of UAVs")
     ap.add_argument("--seed", type=int, default=1000, help="seed of the evaluation scenarios")
+    ap.add_argument("--seed-index", type=int, default=0,
+                    help="which trained seed of a num_seeds > 1 run (0 .. num_seeds - 1)")
     ap.add_argument("--no-pictures", action="store_true")
     ap.add_argument("overrides", nargs="*", help="env.key=value changes, recorded in metrics")
     args = ap.parse_args(argv)
     try:
         metrics = evaluate(args.run_dir, args.episodes, args.checkpoint, args.num_uavs,
-                           args.overrides, args.seed, not args.no_pictures)
+                           args.overrides, args.seed, not args.no_pictures, args.seed_index)
     except (PolicyLoadError, ConfigError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(f"{metrics['episodes']} episodes, {metrics['num_uavs']} UAVs (trained with "
-          f"{metrics['trained_num_uavs']}), checkpoint {metrics['checkpoint']}")
+          f"{metrics['trained_num_uavs']}), checkpoint {metrics['checkpoint']}, trained seed "
+          f"{metrics['trained_seed']}")
     print(format_table(metrics))
-    print(f"wrote {Path(args.run_dir) / 'eval'}")
+    print(f"wrote {eval_dir(Path(args.run_dir), args.seed_index)}")
     return 0
 
 

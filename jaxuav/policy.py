@@ -40,6 +40,9 @@ def load_policy(run_dir: str | Path, step: int | None = None, seed_index: int = 
     if not (run_dir / "config.json").exists():
         raise PolicyLoadError(f"{run_dir} has no config.json: not a jaxuav run directory")
     config = from_dict(checkpoint.saved_config(run_dir))
+    if not 0 <= seed_index < config.num_seeds:
+        raise PolicyLoadError(f"{run_dir}: seed index {seed_index}, but the run trained "
+                              f"{config.num_seeds} seed(s); use 0 to {config.num_seeds - 1}")
     mgr = checkpoint.manager(run_dir, config.keep_checkpoints)
     steps = sorted(mgr.all_steps())
     if not steps:

@@ -91,12 +91,11 @@ class Trainer:
         """One rollout and PPO update; returns metrics (scalars) for this update."""
         c = self.config
         key, k_roll, k_upd = jax.random.split(state.key, 3)
-        hidden0 = (state.env.hidden_actor, state.env.hidden_critic)
         carry, tr, last_value = rollout(self.agent, self.env, state.params, self.env_params,
                                         state.env, k_roll, c.num_steps)
         batch = make_batch(tr, last_value, c)
         params, opt_state, stats = ppo_update(self.agent, self.optimizer, state.params,
-                                              state.opt_state, batch, hidden0, k_upd, c)
+                                              state.opt_state, batch, k_upd, c)
         metrics = rollout_metrics(tr.info)
         metrics.update({k: v.mean() for k, v in stats.items()
                         if k != "ratio_max_deviation"})

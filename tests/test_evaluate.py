@@ -116,3 +116,22 @@ def test_exported_act_matches_the_trainers_policy(run_dir):
         action, hidden = act(actor_params, obs[t], hidden, jnp.full((n,), starts[t]))
         np.testing.assert_allclose(np.asarray(action),
                                    np.clip(np.asarray(dist.mode()[t, 0]), -1, 1), atol=1e-5)
+
+
+def test_each_seed_of_a_multi_seed_run_can_be_evaluated(tmp_path):
+    out = tmp_path / "two_seeds"
+    proc = subprocess.run([sys.executable, "-m", "jaxuav.train", "--config",
+                           "configs/smoke.toml", "--out", str(out), "--no-progress",
+                           "num_seeds=2", "total_timesteps=512"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    first = evaluate(out, episodes=8, pictures=False)
+    second = evaluate(out, episodes=8, pictures=False, seed_index=1)
+    assert (out / "eval" / "metrics.json").exists()
+    assert json.loads((out / "eval_seed1" / "metrics.json").read_text())["trained_seed"] == 1
+    assert first["trained_seed"] == 0
+    # Same scenarios, other trained parameters: the learned policies differ, the reference not.
+    assert first["results"]["reference"] == second["results"]["reference"]
+    assert first["results"]["policy_mean"] != second["results"]["policy_mean"]
+    with pytest.raises(PolicyLoadError, match="seed index 2, but the run trained 2 seed"):
+        load_policy(out, seed_index=2)

@@ -80,3 +80,18 @@ def test_make_batch_uses_final_value_only_where_truncated():
     # Steps 0-1 belong to the truncated episode (bootstrap 7), steps 2-3 to the next (last 3).
     np.testing.assert_allclose(np.asarray(batch.advantages[:, 0, 0]), [7, 7, 3, 3])
     assert batch.advantages.shape == (T, E, N)
+
+
+def test_to_sequences_cuts_each_env_rollout_into_consecutive_chunks():
+    from jaxuav.mappo.update import to_sequences
+
+    T, E, L = 6, 2, 3
+    steps = jnp.arange(T)[:, None, None] * 10 + jnp.arange(E)[None, :, None]  # 10 t + e
+    batch = to_sequences((steps, jnp.zeros((T, E))), L)
+    seq = batch[0][..., 0]  # (L, S) with S = E T / L = 4
+    assert seq.shape == (L, 4) and batch[1].shape == (L, 4)
+    # Sequence c E + e holds steps c L .. c L + L - 1 of env e, in order.
+    np.testing.assert_array_equal(seq[:, 0], [0, 10, 20])  # chunk 0, env 0
+    np.testing.assert_array_equal(seq[:, 1], [1, 11, 21])  # chunk 0, env 1
+    np.testing.assert_array_equal(seq[:, 2], [30, 40, 50])  # chunk 1, env 0
+    np.testing.assert_array_equal(seq[:, 3], [31, 41, 51])

@@ -85,9 +85,3 @@ def make_agent(config: Config) -> Agent:
         critic=Critic(cell=critic_cell, **common),
         actor_cell=actor_cell, critic_cell=critic_cell, rnn_size=config.rnn_size,
         centralised=config.critic == "centralised", num_uavs=config.env.num_uavs)
-
-
-def select_hidden(hidden: tuple, env_idx: jax.Array, per_env: int) -> tuple:
-    """Hidden states (E per_env, H) of the envs env_idx (M,) -> (M per_env, H)."""
-    return tuple(h.reshape(-1, per_env, h.shape[-1])[env_idx].reshape(-1, h.shape[-1])
-                 for h in hidden)

@@ -38,6 +38,8 @@ class Transition(NamedTuple):
     episode_end: jax.Array  # (E,) bool, terminated or truncated
     truncated: jax.Array  # (E,) bool
     final_value: jax.Array  # (E, K), V(final observation), used where truncated
+    hidden_actor: tuple  # each (E, N, H): actor state before this step (before its reset)
+    hidden_critic: tuple  # each (E, K, H): critic state before this step
     info: dict  # episode statistics and reward components, for logging
 
 
@@ -76,6 +78,8 @@ def rollout(agent: Agent, env, params: dict, env_params, carry: EnvCarry, key: j
             action=action[0], log_prob=log_prob[0], value=value[0], reward=reward[:, 0],
             terminated=info["terminated"], episode_end=episode_end, truncated=truncated,
             final_value=final_v,
+            hidden_actor=_per_env(carry.hidden_actor, num_envs),
+            hidden_critic=_per_env(carry.hidden_critic, num_envs),
             info={"episode_done": episode_end, "episode": info["episode"],
                   "reward_components": info["reward_components"][:, 0]})
         carry = EnvCarry(env_state=env_state, obs=obs, critic_obs=critic_obs,
@@ -87,3 +91,8 @@ def rollout(agent: Agent, env, params: dict, env_params, carry: EnvCarry, key: j
     last_value, _ = agent.value(params, carry.hidden_critic, carry.critic_obs[None],
                                 carry.starts[None])
     return carry, transitions, last_value[0]
+
+
+def _per_env(hidden: tuple, num_envs: int) -> tuple:
+    """Hidden states (E S, H) of S sequences per env -> (E, S, H)."""
+    return tuple(h.reshape(num_envs, -1, h.shape[-1]) for h in hidden)

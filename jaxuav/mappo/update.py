@@ -1,4 +1,11 @@
-"""One PPO update: GAE, then epochs x minibatches of whole env sequences."""
+"""One PPO update: GAE, then epochs x minibatches of whole recurrent training sequences.
+
+A training sequence is one env's rollout, or with `chunk_length` a fixed-length piece of it
+that starts from the hidden state the rollout stored there. Sequences are shuffled between
+minibatches, never split or reordered in time. Shorter chunks mean fewer sequential recurrent
+steps per minibatch (the update's cost on CPU) and more, less correlated sequences to shuffle;
+the stored hidden states come from the parameters that collected the rollout.
+"""
 
 from __future__ import annotations
 
@@ -9,18 +16,28 @@ import jax.numpy as jnp
 import optax
 
 from jaxuav.config import Config
-from jaxuav.mappo.agent import Agent, select_hidden
+from jaxuav.mappo.agent import Agent
 from jaxuav.mappo.gae import compute_gae
 from jaxuav.mappo.losses import actor_loss, critic_loss
 from jaxuav.mappo.rollout import Transition
 
 
 class Batch(NamedTuple):
-    """A rollout ready for training; leading axes (T, E)."""
+    """A rollout ready for training; leading axes (T, E), or (L, S) once cut into sequences."""
 
     tr: Transition
     advantages: jax.Array  # (T, E, N), per UAV (broadcast from the critic's K)
     targets: jax.Array  # (T, E, K) value targets
+
+
+def to_sequences(batch: Batch, length: int) -> Batch:
+    """(T, E, ...) -> (L, S, ...) with L = length and S = E T / L sequences; sequence
+    c E + e is steps [c L, (c + 1) L) of env e."""
+    def cut(x):
+        t, e = x.shape[:2]
+        x = x.reshape(t // length, length, e, *x.shape[2:])
+        return jnp.swapaxes(x, 0, 1).reshape(length, (t // length) * e, *x.shape[3:])
+    return jax.tree.map(cut, batch)
 
 
 def make_batch(tr: Transition, last_value: jax.Array, config: Config) -> Batch:
@@ -43,9 +60,12 @@ def make_batch(tr: Transition, last_value: jax.Array, config: Config) -> Batch:
     return Batch(tr=tr, advantages=adv, targets=targets)
 
 
-def loss_fn(params: dict, agent: Agent, batch: Batch, hidden0: tuple, config: Config):
-    """Total loss of one minibatch of M envs (leading axes (T, M)); hidden0 at rollout start."""
+def loss_fn(params: dict, agent: Agent, batch: Batch, config: Config):
+    """Total loss of one minibatch of M sequences (leading axes (L, M)), each re-run through
+    the recurrent layers from the hidden state stored at its first step."""
     tr = batch.tr
+    hidden0 = tuple(tuple(h[0].reshape(-1, h.shape[-1]) for h in hidden)
+                    for hidden in (tr.hidden_actor, tr.hidden_critic))
     dist, _ = agent.policy(params, hidden0[0], tr.obs, tr.starts)
     log_prob = dist.log_prob(tr.action)
     a_loss, stats = actor_loss(log_prob, tr.log_prob, batch.advantages, dist.entropy(),
@@ -57,28 +77,26 @@ def loss_fn(params: dict, agent: Agent, batch: Batch, hidden0: tuple, config: Co
 
 
 def ppo_update(agent: Agent, optimizer: optax.GradientTransformation, params: dict,
-               opt_state, batch: Batch, hidden0: tuple, key: jax.Array, config: Config):
-    """Epochs x minibatches; each minibatch is a random subset of whole env sequences (shuffled
-    over envs, never over time), re-run through the recurrent layers from their stored
-    hidden state at the start of the rollout. Returns params, opt_state and per-minibatch
-    statistics of shape (epochs, minibatches)."""
-    num_envs = batch.tr.reward.shape[1]
-    per_mb = num_envs // config.num_minibatches
+               opt_state, batch: Batch, key: jax.Array, config: Config):
+    """Epochs x minibatches over the batch (T, E) cut into `config.num_sequences` sequences of
+    `config.sequence_length` steps; each minibatch is a random subset of whole sequences.
+    Returns params, opt_state and per-minibatch statistics of shape (epochs, minibatches)."""
+    batch = to_sequences(batch, config.sequence_length)
+    num_seq = batch.tr.reward.shape[1]
+    per_mb = num_seq // config.num_minibatches
     grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
 
-    def minibatch(state, env_idx):
+    def minibatch(state, seq_idx):
         params, opt_state = state
-        mb = jax.tree.map(lambda x: x[:, env_idx], batch)
-        h0 = (select_hidden(hidden0[0], env_idx, agent.num_uavs),
-              select_hidden(hidden0[1], env_idx, agent.critic_per_env))
-        (_, stats), grads = grad_fn(params, agent, mb, h0, config)
+        mb = jax.tree.map(lambda x: x[:, seq_idx], batch)
+        (_, stats), grads = grad_fn(params, agent, mb, config)
         updates, opt_state = optimizer.update(grads, opt_state, params)
         params = optax.apply_updates(params, updates)
         stats["grad_norm"] = optax.tree.norm(grads)
         return (params, opt_state), stats
 
     def epoch(state, key):
-        perm = jax.random.permutation(key, num_envs).reshape(config.num_minibatches, per_mb)
+        perm = jax.random.permutation(key, num_seq).reshape(config.num_minibatches, per_mb)
         return jax.lax.scan(minibatch, state, perm)
 
     (params, opt_state), stats = jax.lax.scan(
