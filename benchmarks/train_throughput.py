@@ -2,7 +2,8 @@
 
 One factor at a time around the default run (1 seed, 16 envs, rnn=both, 4 UAVs): seeds
 (1, 4, 8, 16; a host loop over one compiled single-seed program, lax.map inside one program,
-and vmap), envs (16, 64, 256), rnn (both, none), UAVs (2, 4, 8).
+and vmap), envs (16, 64, 256), recurrent training sequences (10-step chunks, whole
+rollouts), rnn (both, none), UAVs (2, 4, 8).
 Each case compiles a chunk of updates, runs it once to warm up, then times it (best of
 --repeats). FLOPs are counted from the layer sizes (`network_flops`: the matmuls of the rollout's
 forward passes and of every epoch's forward and backward passes, backward = 2 x forward; XLA's
@@ -34,7 +35,7 @@ def cases(quick: bool) -> list[dict]:
     out += [dict(BASE, num_seeds=s, seed_mode=m) for s in seeds
             for m in ("sequential", "map", "vmap")]
     out += [dict(BASE, num_envs=e) for e in ([64] if quick else [64, 256])]
-    out += [dict(BASE, rnn="none")]
+    out += [dict(BASE, chunk_length=0), dict(BASE, rnn="none")]
     out += [dict(BASE, **{"env.num_uavs": n}) for n in ([8] if quick else [2, 8])]
     return out
 
@@ -87,7 +88,8 @@ def main() -> None:
                     help="the machine's small-matmul GFLOP/s, for the fraction column")
     ap.add_argument("--out", default=default_out(__file__, "train_throughput.json"))
     args = ap.parse_args()
-    head = (f"{'seeds':>5} {'mode':>10} {'envs':>5} {'rnn':>5} {'uavs':>4} {'compile s':>9} "
+    head = (f"{'seeds':>5} {'mode':>10} {'envs':>5} {'rnn':>5} {'chunk':>5} {'uavs':>4} "
+            f"{'compile s':>9} "
             f"{'steps/s':>9} {'per seed':>9} {'GFLOP/s':>8} {'of peak':>7}")
     print(head)
     rows = []
@@ -95,7 +97,7 @@ def main() -> None:
         r = measure(case, args.updates, args.repeats)
         rows.append(r)
         print(f"{r['num_seeds']:>5} {r['seed_mode']:>10} {r['num_envs']:>5} {r['rnn']:>5} "
-              f"{r['env.num_uavs']:>4} {r['compile_s']:>9.1f} {r['env_steps_per_s']:>9,.0f} "
+              f"{r.get('chunk_length', load(None).chunk_length):>5} {r['env.num_uavs']:>4} {r['compile_s']:>9.1f} {r['env_steps_per_s']:>9,.0f} "
               f"{r['env_steps_per_s_per_seed']:>9,.0f} {r['gflops_per_s']:>8.1f} "
               f"{r['gflops_per_s'] / args.peak_gflops:>7.0%}", flush=True)
     write_results(args.out, {"updates_per_chunk": args.updates, "results": rows})

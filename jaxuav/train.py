@@ -1,7 +1,7 @@
 """Training: `make_train(config) -> train(key)`, and `python -m jaxuav.train`.
 
 One update = a rollout of num_steps over num_envs envs, GAE, then update_epochs x
-num_minibatches PPO steps; `train` scans over all updates in one compiled program, and
+num_minibatches PPO steps on recurrent sequences of chunk_length steps; `train` scans over all updates in one compiled program, and
 `jax.jit(jax.vmap(train))(keys)` trains several seeds at once.
 
 Env protocol: any object with `reset(key, params) -> (obs (N, O), state)`,

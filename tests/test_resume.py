@@ -201,3 +201,17 @@ def test_debug_checks_name_the_first_non_finite_operation(tmp_path):
     assert proc.returncode == 3, proc.stderr[-2000:]
     assert "debug check in updates 5-8" in proc.stderr and "nan" in proc.stderr.lower()
     assert "last good checkpoint (update 4)" in proc.stderr
+
+
+def test_first_signal_requests_a_stop_and_a_second_quits_at_once():
+    """The handler logic, in process (two real signals to a subprocess can coalesce)."""
+    from jaxuav.runner import _Interrupt
+
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    with pytest.raises(KeyboardInterrupt):
+        with _Interrupt() as stop:
+            signal.raise_signal(signal.SIGTERM)  # runs the handler before returning
+            assert stop.requested  # the first one only asks the loop to stop after the chunk
+            signal.raise_signal(signal.SIGINT)
+            pytest.fail("the second signal should have raised KeyboardInterrupt")
+    assert {s: signal.getsignal(s) for s in before} == before  # handlers restored
