@@ -29,19 +29,21 @@ def range_rays(state: EnvState, params: EnvParams, num_rays: int) -> jax.Array:
     every obstacle, so overlapping cylinders leave no gap unseen.
     """
     angle = 2.0 * jnp.pi * jnp.arange(num_rays) / num_rays
-    heading = jnp.stack([jnp.cos(angle), jnp.sin(angle)], -1)  # (R, 2)
+    cos, sin = jnp.cos(angle), jnp.sin(angle)  # (R,)
     xy, z = state.pos[:, :2], state.pos[:, 2]
     rel = xy[:, None, :] - state.obstacles[None, :, :2]  # (N, M, 2), UAV relative to the axis
     radius = state.obstacles[None, :, 2] + params.uav_radius
     tall = z[:, None] < state.obstacles[None, :, 3]  # (N, M): can be hit at this altitude
-    # Ray p + s u meets the circle |p + s u - c| = r at s = -b -+ sqrt(b^2 - c2).
-    b = jnp.einsum("nmk,rk->nmr", rel, heading)
+    # Ray p + s u meets the circle |p + s u - c| = r at s = -b -+ sqrt(b^2 - c2). (Broadcast
+    # products, not an einsum: a contraction over 2 became a slow dot on CPU, 3x the time.)
+    b = rel[..., 0:1] * cos + rel[..., 1:2] * sin  # (N, M, R)
     c2 = (jnp.sum(rel * rel, -1) - radius * radius)[..., None]  # < 0: inside the footprint
     disc = b * b - c2
     entry = -b - jnp.sqrt(jnp.maximum(disc, 0.0))
     hit = tall[..., None] & (disc >= 0.0) & (entry >= 0.0)
     obstacle = jnp.where(tall[..., None] & (c2 < 0.0), 0.0, jnp.where(hit, entry, jnp.inf))
     # Side walls: the distance along u to x = 0 or S, and to y = 0 or S.
+    heading = jnp.stack([cos, sin], -1)  # (R, 2)
     safe = jnp.where(jnp.abs(heading) > 1e-6, heading, 1e-6)
     wall = jnp.where(heading[None] > 0, params.arena_size - xy[:, None, :], -xy[:, None, :])
     wall = jnp.min(jnp.where(jnp.abs(heading[None]) > 1e-6, wall / safe[None], jnp.inf), -1)
