@@ -28,6 +28,8 @@ def range_rays(state: EnvState, params: EnvParams, num_rays: int) -> jax.Array:
     and reads 1 when nothing is within the sensing radius. Unlike the obstacle slots it sees
     every obstacle, so overlapping cylinders leave no gap unseen.
     """
+    if num_rays == 0:
+        return jnp.zeros((state.pos.shape[0], 0))
     angle = 2.0 * jnp.pi * jnp.arange(num_rays) / num_rays
     cos, sin = jnp.cos(angle), jnp.sin(angle)  # (R,)
     xy, z = state.pos[:, :2], state.pos[:, 2]
