@@ -101,10 +101,16 @@ def evaluate(run_dir: str | Path, episodes: int = 1000, step: int | None = None,
         "reference": (reference_policy(env, params), None),
         "random": (Partial(random_action), None),
     }
-    results = {}
+    results, returns = {}, {}
     for name, (fn, carry) in policies.items():
         stats = rollout_stats(env, fn, key, episodes, params, init_carry=carry)
         results[name] = summarise(stats, n, float(params.dt))
+        returns[name] = np.asarray(stats["return"])
+    # Every policy flew the same scenarios (same key), so the return difference to the
+    # reference controller can be compared episode by episode: a much tighter interval than
+    # comparing the two means' own intervals.
+    for name in results:
+        results[name]["return_minus_reference"] = mean_ci(returns[name] - returns["reference"])
     out = eval_dir(run_dir, seed_index)
     out.mkdir(exist_ok=True)
     metrics = {"run_dir": str(run_dir), "checkpoint": step, "episodes": episodes, "seed": seed,
@@ -158,13 +164,16 @@ def write_waypoints(traj: dict, params, path: Path) -> None:
 
 def format_table(metrics: dict) -> str:
     rows = [f"{'policy':<18} {'at target':>10} {'team':>6} {'crashed':>8} {'coverage':>9} "
-            f"{'return':>16} {'length':>7}"]
+            f"{'return':>16} {'vs reference':>16} {'length':>7}"]
     for name, r in metrics["results"].items():
         ret = r["return"]
         half = (ret["ci95"][1] - ret["ci95"][0]) / 2
+        diff = r["return_minus_reference"]
+        diff_half = (diff["ci95"][1] - diff["ci95"][0]) / 2
         rows.append(f"{name:<18} {r['success_rate']['mean']:>10.1%} "
                     f"{r['team_success_rate']['mean']:>6.1%} {r['crash_rate']['mean']:>8.1%} "
                     f"{r['coverage']['mean']:>9.1%} {ret['mean']:>+9.3f} ± {half:.3f} "
+                    f"{diff['mean']:>+9.3f} ± {diff_half:.3f} "
                     f"{r['episode_length']['mean']:>7.1f}")
     return "\n".join(rows)
 

@@ -50,6 +50,11 @@ def test_evaluate_writes_artefacts_with_consistent_metrics(run_dir):
             lo, hi = r[key]["ci95"]
             assert lo <= r[key]["mean"] <= hi
         assert r["episodes"] == 32
+        # Paired over the same scenarios: the mean difference is the difference of the means.
+        ref = metrics["results"]["reference"]["return"]["mean"]
+        assert r["return_minus_reference"]["mean"] == pytest.approx(r["return"]["mean"] - ref,
+                                                                    abs=1e-6)
+    assert metrics["results"]["reference"]["return_minus_reference"]["ci95"] == [0.0, 0.0]
 
 
 def test_evaluation_is_deterministic_for_a_seed(run_dir):
