@@ -77,9 +77,10 @@ def summarise(stats: dict, num_uavs: int, dt: float) -> dict:
 
 def evaluate(run_dir: str | Path, episodes: int = 1000, step: int | None = None,
              num_uavs: int | None = None, overrides: list[str] = (), seed: int = 1000,
-             pictures: bool = True, seed_index: int = 0) -> dict:
-    """Evaluate trained seed `seed_index` of the run and write RUN_DIR/eval/ (for index 0) or
-    RUN_DIR/eval_seed<index>/; returns the metrics dict."""
+             pictures: bool = True, seed_index: int = 0, out: str | Path | None = None
+             ) -> dict:
+    """Evaluate trained seed `seed_index` of the run and write `out`, by default RUN_DIR/eval/
+    (for index 0) or RUN_DIR/eval_seed<index>/; returns the metrics dict."""
     run_dir = Path(run_dir)
     config, actor_params, step = load_policy(run_dir, step, seed_index)
     changed = list(overrides) + ([f"env.num_uavs={num_uavs}"] if num_uavs else [])
@@ -111,10 +112,11 @@ def evaluate(run_dir: str | Path, episodes: int = 1000, step: int | None = None,
     # comparing the two means' own intervals.
     for name in results:
         results[name]["return_minus_reference"] = mean_ci(returns[name] - returns["reference"])
-    out = eval_dir(run_dir, seed_index)
-    out.mkdir(exist_ok=True)
+    out = Path(out) if out is not None else eval_dir(run_dir, seed_index)
+    out.mkdir(parents=True, exist_ok=True)
     metrics = {"run_dir": str(run_dir), "checkpoint": step, "episodes": episodes, "seed": seed,
                "seed_index": seed_index, "trained_seed": config.seed + seed_index,
+               "out": str(out),
                "num_uavs": n, "trained_num_uavs": from_dict(
                    json.loads((run_dir / "config.json").read_text())).env.num_uavs,
                "overrides": changed, "results": results}
@@ -188,12 +190,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=1000, help="seed of the evaluation scenarios")
     ap.add_argument("--seed-index", type=int, default=0,
                     help="which trained seed of a num_seeds > 1 run (0 .. num_seeds - 1)")
+    ap.add_argument("--out", help="output directory (default: RUN_DIR/eval, or "
+                                   "RUN_DIR/eval_seed<I> for --seed-index I)")
     ap.add_argument("--no-pictures", action="store_true")
     ap.add_argument("overrides", nargs="*", help="env.key=value changes, recorded in metrics")
     args = ap.parse_args(argv)
     try:
         metrics = evaluate(args.run_dir, args.episodes, args.checkpoint, args.num_uavs,
-                           args.overrides, args.seed, not args.no_pictures, args.seed_index)
+                           args.overrides, args.seed, not args.no_pictures, args.seed_index,
+                           args.out)
     except (PolicyLoadError, ConfigError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -201,7 +206,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{metrics['trained_num_uavs']}), checkpoint {metrics['checkpoint']}, trained seed "
           f"{metrics['trained_seed']}")
     print(format_table(metrics))
-    print(f"wrote {eval_dir(Path(args.run_dir), args.seed_index)}")
+    print(f"wrote {metrics['out']}")
     return 0
 
 

@@ -87,9 +87,11 @@ def test_evaluation_uses_the_runs_config_not_the_defaults(run_dir, monkeypatch):
     assert after["num_uavs"] == 2  # the smoke run's own
 
 
-def test_more_uavs_than_trained_and_shape_overrides_refused(run_dir):
-    m = evaluate(run_dir, episodes=8, num_uavs=4, pictures=False)
+def test_more_uavs_than_trained_and_shape_overrides_refused(run_dir, tmp_path):
+    out = tmp_path / "four_uavs"
+    m = evaluate(run_dir, episodes=8, num_uavs=4, pictures=False, out=out)
     assert m["num_uavs"] == 4 and m["trained_num_uavs"] == 2
+    assert json.loads((out / "metrics.json").read_text())["num_uavs"] == 4
     with pytest.raises(config_module.ConfigError, match="fc_size"):
         evaluate(run_dir, episodes=8, overrides=["fc_size=64"], pictures=False)
 
