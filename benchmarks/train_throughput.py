@@ -26,7 +26,7 @@ from jaxuav.train import Trainer
 from common import default_out, write_results  # benchmarks/common.py
 
 BASE = {"num_seeds": 1, "num_envs": 16, "rnn": "both", "env.num_uavs": 4,
-        "seed_mode": "sequential"}
+        "seed_mode": "sequential", "chunk_length": load(None).chunk_length}
 
 
 def cases(quick: bool) -> list[dict]:
@@ -97,7 +97,8 @@ def main() -> None:
         r = measure(case, args.updates, args.repeats)
         rows.append(r)
         print(f"{r['num_seeds']:>5} {r['seed_mode']:>10} {r['num_envs']:>5} {r['rnn']:>5} "
-              f"{r.get('chunk_length', load(None).chunk_length):>5} {r['env.num_uavs']:>4} {r['compile_s']:>9.1f} {r['env_steps_per_s']:>9,.0f} "
+              f"{r['chunk_length']:>5} {r['env.num_uavs']:>4} {r['compile_s']:>9.1f} "
+              f"{r['env_steps_per_s']:>9,.0f} "
               f"{r['env_steps_per_s_per_seed']:>9,.0f} {r['gflops_per_s']:>8.1f} "
               f"{r['gflops_per_s'] / args.peak_gflops:>7.0%}", flush=True)
     write_results(args.out, {"updates_per_chunk": args.updates, "results": rows})

@@ -1,8 +1,9 @@
 """Training: `make_train(config) -> train(key)`, and `python -m jaxuav.train`.
 
 One update = a rollout of num_steps over num_envs envs, GAE, then update_epochs x
-num_minibatches PPO steps on recurrent sequences of chunk_length steps; `train` scans over all updates in one compiled program, and
-`jax.jit(jax.vmap(train))(keys)` trains several seeds at once.
+num_minibatches PPO steps on recurrent sequences of chunk_length steps; `train` scans over all
+updates in one compiled program, and `jax.jit(jax.vmap(train))(keys)` trains several seeds at
+once.
 
 Env protocol: any object with `reset(key, params) -> (obs (N, O), state)`,
 `step(key, state, action (N, A), params) -> (obs, state, reward (N,), done (N,), info)`,
