@@ -194,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
                                    "RUN_DIR/eval_seed<I> for --seed-index I)")
     ap.add_argument("--no-pictures", action="store_true")
     ap.add_argument("overrides", nargs="*", help="env.key=value changes, recorded in metrics")
-    args = ap.parse_args(argv)
+    args = ap.parse_intermixed_args(argv)
     try:
         metrics = evaluate(args.run_dir, args.episodes, args.checkpoint, args.num_uavs,
                            args.overrides, args.seed, not args.no_pictures, args.seed_index,

@@ -167,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     ap.add_argument("--help-config", action="store_true", help="list every config key")
     ap.add_argument("overrides", nargs="*", help="key=value, e.g. lr=3e-4 env.num_uavs=8")
-    args = ap.parse_args(argv)
+    args = ap.parse_intermixed_args(argv)
     if args.help_config:
         from jaxuav.config import describe
         print(describe())

@@ -31,7 +31,8 @@ def test_smoke_run_writes_every_artefact(tmp_path):
 
 
 def test_bad_override_fails_fast_with_the_key(tmp_path):
-    proc = run("--out", str(tmp_path / "x"), "lrr=1e-3", "num_envs=0")
+    # Overrides may come before, between or after the options.
+    proc = run("lrr=1e-3", "--out", str(tmp_path / "x"), "num_envs=0")
     assert proc.returncode == 2
     assert "lrr: unknown key; did you mean 'lr'?" in proc.stderr
     assert "num_envs: must be >= 1" in proc.stderr

@@ -29,8 +29,10 @@ def run_dir(tmp_path_factory):
 
 
 def test_evaluate_writes_artefacts_with_consistent_metrics(run_dir):
+    # An env override after the options (here the default value, so results are unchanged).
     proc = subprocess.run([sys.executable, "-m", "jaxuav.evaluate", str(run_dir),
-                           "--episodes", "32"], capture_output=True, text=True, timeout=600)
+                           "--episodes", "32", "env.wind_std=0.0"],
+                          capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "policy_mean" in proc.stdout and "reference" in proc.stdout
     out = run_dir / "eval"
@@ -38,6 +40,7 @@ def test_evaluate_writes_artefacts_with_consistent_metrics(run_dir):
     assert (out / "trajectories.png").stat().st_size > 10_000
     header = (out / "waypoints" / "episode_0.csv").read_text().splitlines()[0]
     assert header.startswith("t_s,uav,x_m,y_m,z_m,vx_mps")
+    assert metrics["overrides"] == ["env.wind_std=0.0"]
     assert set(metrics["results"]) == {"policy_mean", "policy_stochastic", "reference", "random"}
     for name, r in metrics["results"].items():
         total = (r["success_rate"]["mean"] + r["crash_rate"]["mean"]
