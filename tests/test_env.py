@@ -895,13 +895,15 @@ def test_separation_penalty_between_safe_and_collision_distance(J, scene, params
 
 def test_obstacle_proximity_penalty_below_the_top_only(J, scene, params):
     # Cylinder radius 10 (grown by 0.5): UAV 0 hovers with a 3 m gap beside it below the top,
-    # UAV 1 with the same gap above the top of a low one, UAV 2 with a 7 m gap (> 5 m).
-    obstacles = {0: [100, 100, 10, 50], 1: [40, 100, 10, 20], 2: [160, 100, 10, 50]}
-    s = scene(pos={0: [113.5, 100, 30], 1: [53.5, 100, 30], 2: [177.5, 100, 30],
+    # UAV 1 with the same gap above the top of a low one, UAV 2 with a gap 2 m more than the
+    # obstacle safe distance.
+    safe = float(params.obstacle_safe_distance)
+    obstacles = {0: [100, 100, 10, 50], 1: [40, 100, 10, 20], 2: [140, 100, 10, 50]}
+    s = scene(pos={0: [113.5, 100, 30], 1: [53.5, 100, 30], 2: [152.5 + safe, 100, 30],
                    3: [100, 180, 30]}, obstacles=obstacles)
     out = do_step(J, s, params)
     assert not out.info["crashed"].any()
-    expected = -0.05 * (1 - 3.0 / 5.0) / N
+    expected = -float(params.obstacle_penalty) * (1 - 3.0 / safe) / N
     np.testing.assert_allclose(out.info["reward_components"][0, 1], expected, rtol=1e-4)
 
 

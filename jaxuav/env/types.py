@@ -57,7 +57,7 @@ class EnvParams:
     arrival_bonus: float = 1.0  # per UAV, once, on arrival
     progress_scale: float = 0.01  # per metre of progress toward the target
     separation_penalty: float = 0.05  # per pair per step at zero separation
-    obstacle_safe_distance: float = 5.0  # m, gap to an obstacle under which r_safety penalises
+    obstacle_safe_distance: float = 10.0  # m, gap to an obstacle under which r_safety penalises
     obstacle_penalty: float = 0.05  # per UAV and obstacle per step at zero gap
     crash_penalty: float = 2.0  # per UAV, once, on crash
     geofence_penalty: float = 0.05  # per UAV per step pushed back by the geofence

@@ -83,7 +83,7 @@ class UAVEnv:
                    top (at the point of the step closest to the obstacle, as for crashes);
       r_coverage = (cells covered for the first time this step) / G^2.
     Defaults: time_cost 0.005, arrival_bonus 1, progress_scale 0.01 /m, separation_penalty 0.05,
-    safe_distance 10 m, obstacle_penalty 0.05, obstacle_safe_distance 5 m, crash_penalty 2,
+    safe_distance 10 m, obstacle_penalty 0.05, obstacle_safe_distance 10 m, crash_penalty 2,
     geofence_penalty 0.05, weights (1, 1, 1).
 
     Coverage: a flying UAV covers every cell whose centre lies within its camera footprint,
