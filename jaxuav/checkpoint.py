@@ -5,13 +5,20 @@ recurrent hidden states, last observations and episode-start flags, the PRNG key
 data, the update counter) and, as JSON, the resolved config, the package version and the
 format version. Saves go through orbax's CheckpointManager, which writes into a temporary
 directory and renames it when complete, so an interrupted save never damages the previous one.
+
+A checkpoint found damaged (incomplete, or files unreadable) is never deleted and never loaded:
+`set_aside` moves it to RUN_DIR/damaged_checkpoints/<step>-<reason>/ with a REASON.txt, out of
+the manager's sight, so it neither counts toward keep_checkpoints nor blocks a new save at its
+step.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, TypeVar
 
 import jax
 import orbax.checkpoint as ocp
@@ -19,10 +26,20 @@ import orbax.checkpoint as ocp
 import jaxuav
 
 FORMAT_VERSION = 1
+DAMAGED_DIR = "damaged_checkpoints"
+T = TypeVar("T")
 
 
 class CheckpointError(RuntimeError):
-    """A checkpoint is missing, damaged, or does not belong to this run's config."""
+    """A checkpoint is missing, damaged, or does not belong to this run's config.
+
+    `damaged` is True when its files are incomplete or unreadable (as opposed to readable but
+    saved by another config or format version).
+    """
+
+    def __init__(self, message: str, damaged: bool = False):
+        super().__init__(message)
+        self.damaged = damaged
 
 
 def _name(path) -> str:
@@ -61,40 +78,101 @@ def manager(run_dir: str | Path, keep: int) -> ocp.CheckpointManager:
                                  item_handlers=handlers)
 
 
+def step_dir(mgr: ocp.CheckpointManager, step: int) -> Path:
+    return Path(str(mgr.directory)) / str(step)
+
+
+def warn(message: str) -> None:
+    print(f"warning: {message}", file=sys.stderr, flush=True)
+
+
+def set_aside(mgr: ocp.CheckpointManager, step: int, reason: str) -> Path:
+    """Move checkpoint `step` to RUN_DIR/damaged_checkpoints/<step>-<n>/ (one rename, so a kill
+    leaves it in one place or the other), write `reason` beside it, and forget the step.
+    Returns the new path."""
+    root = Path(str(mgr.directory)).parent / DAMAGED_DIR
+    root.mkdir(exist_ok=True)
+    n = 1
+    while (root / f"{step}-{n}").exists():
+        n += 1
+    dst = root / f"{step}-{n}"
+    os.replace(step_dir(mgr, step), dst)
+    (dst / "REASON.txt").write_text(reason + "\n")
+    mgr.reload()
+    return dst
+
+
 def save(mgr: ocp.CheckpointManager, step: int, state: Any, config_dict: dict) -> None:
-    """Save state at `step` (updates done) with its metadata; blocks until written."""
+    """Save state at `step` (updates done) with its metadata; blocks until written and raises
+    if the checkpoint did not come out complete. A checkpoint already at `step` (one left by an
+    earlier attempt at these updates) is set aside first, so the new state is always saved."""
+    if step in mgr.all_steps():
+        moved = set_aside(mgr, step, f"checkpoint {step}: replaced by a new save of update "
+                                     f"{step} (it held an earlier attempt at these updates)")
+        warn(f"checkpoint {step} already existed; moved it to {moved} and saving anew")
     meta = {"format_version": FORMAT_VERSION, "jaxuav_version": jaxuav.__version__,
             "update": int(step), "config": config_dict}
-    mgr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(_to_saveable(state)),
-                                           meta=ocp.args.JsonSave(meta)))
+    saved = mgr.save(step, args=ocp.args.Composite(
+        state=ocp.args.StandardSave(_to_saveable(state)), meta=ocp.args.JsonSave(meta)),
+        force=True)
     mgr.wait_until_finished()
+    if not saved:
+        raise CheckpointError(f"checkpoint {step}: the checkpoint manager declined to save it")
+    check_complete(mgr, step)
 
 
 def check_complete(mgr: ocp.CheckpointManager, step: int) -> None:
     """Raise CheckpointError if the step's directory lacks its commit markers (a save that
     never finished, or files removed since)."""
-    step_dir = Path(mgr.directory) / str(step)
-    missing = [str(p.relative_to(step_dir)) for p in
-               (step_dir / "commit_success.txt", step_dir / "state" / "commit_success.txt",
-                step_dir / "meta" / "commit_success.txt") if not p.exists()]
+    root = step_dir(mgr, step)
+    missing = [str(p.relative_to(root)) for p in
+               (root / "commit_success.txt", root / "state" / "commit_success.txt",
+                root / "meta" / "commit_success.txt") if not p.exists()]
     if missing:
-        raise CheckpointError(f"checkpoint {step}: incomplete, missing {', '.join(missing)}")
+        raise CheckpointError(f"checkpoint {step}: incomplete, missing {', '.join(missing)}",
+                              damaged=True)
 
 
 def read_meta(mgr: ocp.CheckpointManager, step: int) -> dict:
-    return mgr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore())).meta
+    """The step's metadata, checked for completeness and format version."""
+    check_complete(mgr, step)
+    try:
+        meta = mgr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore())).meta
+    except Exception as err:  # orbax raises several types for missing or damaged files
+        raise CheckpointError(f"checkpoint {step}: metadata unreadable ({err})",
+                              damaged=True) from err
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise CheckpointError(f"checkpoint {step}: format version {meta.get('format_version')} "
+                              f"but this jaxuav reads version {FORMAT_VERSION}")
+    return meta
+
+
+def load_latest(mgr: ocp.CheckpointManager, load: Callable[[int], T],
+                set_aside_damaged: bool = False) -> tuple[T, int]:
+    """(load(step), step) for the newest step that loads, warning for each newer one that
+    does not; with `set_aside_damaged`, damaged ones are moved aside as they are met (a
+    resumed run must be able to save at their steps). Raises CheckpointError if none loads."""
+    errors = []
+    for step in sorted(mgr.all_steps(), reverse=True):
+        try:
+            return load(step), step
+        except CheckpointError as err:
+            errors.append(str(err))
+            if err.damaged and set_aside_damaged:
+                moved = set_aside(mgr, step, str(err))
+                warn(f"{err}; moved it to {moved} (kept for inspection, never loaded); "
+                     f"trying an earlier checkpoint")
+            else:
+                warn(f"{err}; trying an earlier checkpoint")
+    if not errors:
+        raise CheckpointError("no checkpoint in this run directory")
+    raise CheckpointError("no usable checkpoint:\n  " + "\n  ".join(errors))
 
 
 def restore(mgr: ocp.CheckpointManager, step: int, template: Any, config_dict: dict) -> Any:
     """The state saved at `step`, checked against this run's config and the template's
     shapes and dtypes; raises CheckpointError naming the step and the problem."""
-    try:
-        meta = read_meta(mgr, step)
-    except Exception as err:  # orbax raises several types for missing or damaged files
-        raise CheckpointError(f"checkpoint {step}: metadata unreadable ({err})") from err
-    if meta.get("format_version") != FORMAT_VERSION:
-        raise CheckpointError(f"checkpoint {step}: format version {meta.get('format_version')} "
-                              f"but this jaxuav reads version {FORMAT_VERSION}")
+    meta = read_meta(mgr, step)
     if meta.get("config") != config_dict:
         diff = sorted(k for k in set(meta.get("config", {})) | set(config_dict)
                       if meta.get("config", {}).get(k) != config_dict.get(k))
@@ -104,7 +182,8 @@ def restore(mgr: ocp.CheckpointManager, step: int, template: Any, config_dict: d
     try:
         found = read_array_metadata(mgr, step)
     except Exception as err:
-        raise CheckpointError(f"checkpoint {step}: array metadata unreadable ({err})") from err
+        raise CheckpointError(f"checkpoint {step}: array metadata unreadable ({err})",
+                              damaged=True) from err
     missing = sorted(set(expected) - set(found))
     extra = sorted(set(found) - set(expected))
     wrong = sorted(k for k in set(expected) & set(found)
@@ -122,7 +201,8 @@ def restore(mgr: ocp.CheckpointManager, step: int, template: Any, config_dict: d
             state=ocp.args.StandardRestore(abstract))).state
     except Exception as err:
         raise CheckpointError(f"checkpoint {step}: arrays unreadable "
-                              f"({type(err).__name__}: {str(err)[:300]})") from err
+                              f"({type(err).__name__}: {str(err)[:300]})",
+                              damaged=True) from err
     return _from_saveable(restored, template)
 
 
@@ -135,7 +215,8 @@ def restore_params(mgr: ocp.CheckpointManager, step: int, template: Any, prefix:
     try:
         found = read_array_metadata(mgr, step)
     except Exception as err:
-        raise CheckpointError(f"checkpoint {step}: array metadata unreadable ({err})") from err
+        raise CheckpointError(f"checkpoint {step}: array metadata unreadable ({err})",
+                              damaged=True) from err
     bad = sorted(k for k, x in expected.items()
                  if k not in found or tuple(found[k].shape) != tuple(x.shape))
     if bad:
@@ -145,7 +226,8 @@ def restore_params(mgr: ocp.CheckpointManager, step: int, template: Any, prefix:
         arrays = mgr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore()))
     except Exception as err:
         raise CheckpointError(f"checkpoint {step}: arrays unreadable "
-                              f"({type(err).__name__}: {str(err)[:300]})") from err
+                              f"({type(err).__name__}: {str(err)[:300]})",
+                              damaged=True) from err
     flat, treedef = jax.tree_util.tree_flatten_with_path(template)
     return jax.tree_util.tree_unflatten(
         treedef, [jax.numpy.asarray(arrays.state[f"{prefix}.{_name(p)}"]) for p, _ in flat])

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import json
+import math
 import tomllib
 import typing
 from dataclasses import dataclass, field
@@ -168,6 +169,8 @@ def _check_type(key: str, value: Any, hint: Any) -> tuple[Any, str | None]:
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             return value, f"{key}: expected a number, got {value!r}"
+        if not math.isfinite(value):
+            return value, f"{key}: must be a finite number, got {value!r}"
         return float(value), None
     return value, None
 
@@ -249,11 +252,15 @@ def _check_params(params: dict, defaults: dict) -> list[str]:
                 isinstance(x, (int, float)) and not isinstance(x, bool) for x in value)
             if not ok:
                 problems.append(f"{key}: expected a list of {size} numbers, got {value!r}")
+            elif not all(math.isfinite(x) for x in value):
+                problems.append(f"{key}: every entry must be a finite number, got {value!r}")
         elif isinstance(default, int):
             if isinstance(value, bool) or not isinstance(value, int):
                 problems.append(f"{key}: expected an integer, got {value!r}")
         elif isinstance(value, bool) or not isinstance(value, (int, float)):
             problems.append(f"{key}: expected a number, got {value!r}")
+        elif not math.isfinite(value):
+            problems.append(f"{key}: must be a finite number, got {value!r}")
     return problems
 
 

@@ -46,28 +46,42 @@ def load_policy(run_dir: str | Path, step: int | None = None, seed_index: int = 
     mgr = checkpoint.manager(run_dir, config.keep_checkpoints)
     steps = sorted(mgr.all_steps())
     if not steps:
+        mgr.close()
         raise PolicyLoadError(f"{run_dir} has no checkpoint yet; train longer or resume it "
                               f"with `python -m jaxuav.train --resume {run_dir}`")
-    if step is None:
-        step = steps[-1]
-    elif step not in steps:
-        raise PolicyLoadError(f"{run_dir} has no checkpoint {step}; available: {steps}")
     trainer = Trainer(config)
     template = jax.eval_shape(jax.vmap(trainer.init), seed_keys(config)).params["actor"]
+
+    def read_actor(s: int):
+        checkpoint.read_meta(mgr, s)
+        return checkpoint.restore_params(mgr, s, template, "params.actor")
+
     try:
-        checkpoint.check_complete(mgr, step)
-        meta = checkpoint.read_meta(mgr, step)
-        if meta.get("format_version") != checkpoint.FORMAT_VERSION:
-            raise checkpoint.CheckpointError(
-                f"checkpoint {step}: format version {meta.get('format_version')}, this "
-                f"jaxuav reads version {checkpoint.FORMAT_VERSION}")
-        actor = checkpoint.restore_params(mgr, step, template, "params.actor")
+        if step is None:  # the latest readable one, warning for each damaged one above it
+            actor, step = checkpoint.load_latest(mgr, read_actor)
+        elif step not in steps:
+            raise PolicyLoadError(f"{run_dir} has no checkpoint {step}; available: {steps}")
+        else:
+            try:
+                actor = read_actor(step)
+            except checkpoint.CheckpointError as err:
+                readable = [s for s in steps if s != step and _readable(read_actor, s)]
+                raise PolicyLoadError(f"{run_dir}: {err}; readable checkpoints: "
+                                      f"{readable or 'none'}") from err
     except checkpoint.CheckpointError as err:
         raise PolicyLoadError(f"{run_dir}: {err}") from err
     finally:
         mgr.close()
     actor = jax.tree.map(lambda x: x[seed_index], actor)
     return config, actor, step
+
+
+def _readable(read, step: int) -> bool:
+    try:
+        read(step)
+        return True
+    except checkpoint.CheckpointError:
+        return False
 
 
 def initial_actor_hidden(config: Config, num_uavs: int) -> tuple:

@@ -4,15 +4,19 @@ Run directory layout:
     config.json        the resolved config (what `--resume` and evaluation reload)
     metrics.jsonl      one row per update and seed
     checkpoints/<U>/   orbax checkpoints after U updates (the latest K are kept)
+    damaged_checkpoints/<U>-<n>/  checkpoints found damaged, moved aside with a REASON.txt
     learning_curve.png return, success, crashes and coverage against env steps
     summary.json       final metrics, timings, and where everything is
+
+Crash consistency: each chunk's metrics rows are appended (and fsynced) before its checkpoint
+is saved, so after a kill at any moment metrics.jsonl holds at least the updates of the last
+complete checkpoint; `--resume` restores that checkpoint and trims the rows past it, so every
+update appears exactly once. At most one checkpoint interval of updates is recomputed.
 """
 
 from __future__ import annotations
 
-import json
 import math
-import os
 import signal
 import sys
 import time
@@ -24,14 +28,11 @@ import jax.numpy as jnp
 import numpy as np
 from jax.experimental import checkify
 
-from jaxuav import checkpoint
+from jaxuav import checkpoint, rundir
 from jaxuav.config import Config, ConfigError, from_dict, load
 from jaxuav.train import RunnerState, Trainer
 
 LOSS_KEYS = ("actor_loss", "value_loss", "entropy", "approx_kl", "grad_norm")
-# Test-only fault injection: after this many updates the parameters are poisoned with NaN, as
-# a numerical blow-up inside the compiled step would, to exercise the non-finite stop.
-FAULT_ENV = "JAXUAV_TEST_NAN_AFTER_UPDATE"
 
 
 def seed_keys(config: Config) -> jax.Array:
@@ -145,130 +146,207 @@ def _rows(metrics: dict, first_update: int, config: Config, steps_per_s: float,
     return rows
 
 
+EXIT_BAD_INPUT = 2  # a config, run directory or checkpoint that cannot be used
+EXIT_NON_FINITE = 3
+EXIT_WRITE_FAILED = 4
+EXIT_INTERRUPTED = 130
+
+
+class WriteError(RuntimeError):
+    """A checkpoint or the metrics could not be written (disk full, permissions, ...)."""
+
+
 def run_training(config_path: str | None, overrides: list[str], out: str | None = None,
                  resume: str | None = None, progress: bool = True,
                  max_updates: int | None = None) -> int:
-    """Train to completion (or until interrupted, or until `max_updates` more updates are
-    done, e.g. to fit a time slot: then it saves and exits 0); returns the exit code."""
+    """The CLI's entry: a new run from a config file and overrides, or `--resume RUN_DIR`
+    with the run's own config; returns the exit code (see `run`)."""
     if resume:
-        run_dir = Path(resume)
-        if not (run_dir / "config.json").exists():
-            raise ConfigError([f"--resume: {run_dir} is not a run directory (no config.json)"])
         if overrides or config_path:
             raise ConfigError(["--resume: a resumed run keeps its own config; "
                                "drop --config and key=value overrides"])
+        run_dir = Path(resume)
+        if not (run_dir / rundir.CONFIG).exists():
+            raise ConfigError([f"--resume: nothing to resume yet: {run_dir} has no "
+                               f"{rundir.CONFIG} (the run stopped before it began, or this is "
+                               f"not a run directory); start the run again instead"])
         config = from_dict(checkpoint.saved_config(run_dir))
     else:
         config = load(config_path, overrides)
         run_dir = Path(out or Path("runs") / datetime.now().strftime("%Y%m%d-%H%M%S"))
-    trainer = Trainer(config)
-    problems = trainer.raw_env.check_params(trainer.env_params)
-    if problems:
-        raise ConfigError([f"env: {p}" for p in problems])
-    run_dir.mkdir(parents=True, exist_ok=True)
-    config_dict = config.to_dict()
-    (run_dir / "config.json").write_text(json.dumps(config_dict, indent=2))
+    return run(config, run_dir, resume=bool(resume), progress=progress,
+               max_updates=max_updates)
 
-    mode = seed_mode(config)
-    mgr = checkpoint.manager(run_dir, config.keep_checkpoints)
-    state = jax.jit(jax.vmap(trainer.init))(seed_keys(config))
-    done_updates = 0
-    metrics_path = run_dir / "metrics.jsonl"
-    if resume:
-        state, done_updates = _restore_latest(mgr, state, config_dict)
-        _truncate_metrics(metrics_path, done_updates)
-        print(f"resumed {run_dir} at update {done_updates}/{config.num_updates}")
-    elif metrics_path.exists():
-        metrics_path.unlink()
 
-    total = config.num_updates
-    stop_at = total if max_updates is None else min(total, done_updates + max_updates)
-    chunk = config.updates_per_chunk
-    chunks = {}
-    print(f"training {config.num_seeds} seed(s) x {total} updates "
-          f"({total * config.env_steps_per_update:,} env steps per seed), "
-          f"{config.env.num_uavs} UAVs, critic={config.critic}, rnn={config.rnn}/{config.cell}, "
-          f"seeds by {mode} on {jax.devices()[0].platform}; run dir {run_dir}", flush=True)
-    bar = _progress(total, done_updates, progress)
-    start = time.perf_counter()
-    last_saved = done_updates
-    compile_s = 0.0
-    code = 0
-    with _Interrupt() as interrupt, metrics_path.open("a") as log:
-        while done_updates < stop_at:
-            n = min(chunk, stop_at - done_updates)
-            if os.environ.get(FAULT_ENV) and done_updates >= int(os.environ[FAULT_ENV]):
-                state = state.replace(params=jax.tree.map(lambda x: x * jnp.nan, state.params))
-            if n not in chunks:
-                t0 = time.perf_counter()
-                chunks[n] = Chunk(trainer, mode, n, state)
-                compile_s += time.perf_counter() - t0
-            t0 = time.perf_counter()
-            try:
-                new_state, metrics = chunks[n](state)
-                metrics = jax.device_get(metrics)
-                problem = _nonfinite(metrics, new_state, done_updates)
-            except NonFiniteError as err:
-                problem = f"debug check in updates {done_updates + 1}-{done_updates + n}: {err}"
-            dt = time.perf_counter() - t0
-            if problem:
-                print(f"\nstopped: {problem}. The last good checkpoint (update {last_saved}) "
-                      f"is kept; lower lr or check the reward weights, then resume or restart.",
-                      file=sys.stderr)
-                code = 3
-                break
-            state = new_state
-            steps_per_s = n * config.env_steps_per_update * config.num_seeds / dt
-            for row in _rows(metrics, done_updates, config, steps_per_s,
-                             time.perf_counter() - start):
-                log.write(json.dumps(row) + "\n")
-            log.flush()
-            done_updates += n
-            _advance(bar, n, metrics, steps_per_s, done_updates * config.env_steps_per_update)
-            if done_updates // config.checkpoint_every > last_saved // config.checkpoint_every \
-                    or done_updates == stop_at or interrupt.requested:
-                checkpoint.save(mgr, done_updates, state, config_dict)
-                last_saved = done_updates
-            if interrupt.requested and done_updates < total:
-                print(f"\ninterrupted at update {done_updates}/{total}; checkpoint saved. "
-                      f"Resume with:\n  python -m jaxuav.train --resume {run_dir}",
-                      file=sys.stderr)
-                code = 130
-                break
-    if bar is not None:
-        bar.close()
-    mgr.close()
-    if code == 0 and done_updates == total:
-        _finish(run_dir, config, time.perf_counter() - start, compile_s)
+def run(config: Config, run_dir: str | Path, resume: bool = False, progress: bool = True,
+        max_updates: int | None = None) -> int:
+    """Train `config` in `run_dir` to completion (or until interrupted, or until
+    `max_updates` more updates are done, e.g. to fit a time slot: then it saves and exits 0).
+
+    Returns 0 when done or stopped as asked, 3 when training went non-finite, 4 when a
+    checkpoint or metrics write failed, 130 when interrupted; raises ConfigError or
+    CheckpointError (exit code 2 at the CLI) for input it cannot use. In every case the last
+    checkpoint written is complete and `--resume` continues from it.
+    """
+    session = TrainingRun(config, Path(run_dir))
+    session.open(resume)
+    try:
+        code = session.train(max_updates, progress)
+    finally:
+        session.close()
+    if code == 0 and session.done_updates == config.num_updates:
+        _finish(session.run_dir, config, session.elapsed, session.compile_s)
     elif code == 0:
-        print(f"stopped after {done_updates}/{total} updates as asked; continue with:\n"
-              f"  python -m jaxuav.train --resume {run_dir}")
+        print(f"stopped after {session.done_updates}/{config.num_updates} updates as asked; "
+              f"continue with:\n  python -m jaxuav.train --resume {session.run_dir}")
     return code
 
 
-def _restore_latest(mgr, template: RunnerState, config_dict: dict):
-    """Latest checkpoint that restores cleanly; earlier ones are tried if the latest is bad."""
-    steps = sorted(mgr.all_steps(), reverse=True)
-    if not steps:
-        raise checkpoint.CheckpointError("no checkpoint to resume from in this run directory")
-    errors = []
-    for step in steps:
+class TrainingRun:
+    """One run directory being trained: its config, checkpoints, metrics log and state."""
+
+    def __init__(self, config: Config, run_dir: Path):
+        self.config, self.run_dir = config, run_dir
+        self.trainer = Trainer(config)
+        problems = self.trainer.raw_env.check_params(self.trainer.env_params)
+        if problems:
+            raise ConfigError([f"env: {p}" for p in problems])
+        self.config_dict = config.to_dict()
+        self.metrics_path = run_dir / rundir.METRICS
+        self.mode = seed_mode(config)
+        self.mgr = None
+        self.log = None
+        self.done_updates = self.last_saved = 0
+        self.elapsed = self.compile_s = 0.0
+
+    # ------------------------------------------------------------------------------- start
+    def open(self, resume: bool) -> None:
+        """Fresh state, or the latest good checkpoint's; trims metrics.jsonl to match."""
+        run_dir = self.run_dir
+        if not resume and (run_dir / "checkpoints").is_dir() and any(
+                p.name.isdigit() for p in (run_dir / "checkpoints").iterdir()):
+            raise ConfigError([f"--out: {run_dir} already holds a run with checkpoints; "
+                               f"continue it with `python -m jaxuav.train --resume {run_dir}` "
+                               f"or choose another directory"])
+        run_dir.mkdir(parents=True, exist_ok=True)
+        if not resume:
+            rundir.write_json(run_dir / rundir.CONFIG, self.config_dict)
+        self.mgr = checkpoint.manager(run_dir, self.config.keep_checkpoints)
+        state = jax.jit(jax.vmap(self.trainer.init))(seed_keys(self.config))
+        if resume and self.mgr.all_steps():
+            state, self.done_updates = checkpoint.load_latest(
+                self.mgr, lambda step: checkpoint.restore(self.mgr, step, state,
+                                                          self.config_dict),
+                set_aside_damaged=True)
+            print(f"resumed {run_dir} at update {self.done_updates}/{self.config.num_updates}")
+        elif resume:
+            print(f"no checkpoint yet in {run_dir}: starting it from update 0 with its saved "
+                  f"config")
+        self.state = state
+        self.last_saved = self.done_updates
+        rundir.trim_metrics(self.metrics_path, self.done_updates)
+        self.log = rundir.MetricsLog(self.metrics_path)
+
+    def close(self) -> None:
+        if self.log is not None:
+            self.log.close()
+        if self.mgr is not None:
+            try:
+                self.mgr.close()
+            except Exception as err:  # a failed save may surface again here; already reported
+                checkpoint.warn(f"closing the checkpoint manager: {err}")
+
+    # ------------------------------------------------------------------------------- train
+    def train(self, max_updates: int | None, progress: bool) -> int:
+        config, total = self.config, self.config.num_updates
+        stop_at = total if max_updates is None else min(total, self.done_updates + max_updates)
+        print(f"training {config.num_seeds} seed(s) x {total} updates "
+              f"({total * config.env_steps_per_update:,} env steps per seed), "
+              f"{config.env.num_uavs} UAVs, critic={config.critic}, "
+              f"rnn={config.rnn}/{config.cell}, seeds by {self.mode} on "
+              f"{jax.devices()[0].platform}; run dir {self.run_dir}", flush=True)
+        bar = _progress(total, self.done_updates, progress)
+        start = time.perf_counter()
+        chunks: dict[int, Chunk] = {}
+        code = 0
         try:
-            checkpoint.check_complete(mgr, step)
-            return checkpoint.restore(mgr, step, template, config_dict), step
-        except checkpoint.CheckpointError as err:
-            errors.append(str(err))
-            print(f"warning: {err}; trying an earlier checkpoint", file=sys.stderr)
-    raise checkpoint.CheckpointError("no usable checkpoint:\n  " + "\n  ".join(errors))
+            with _Interrupt() as interrupt:
+                while self.done_updates < stop_at:
+                    n = min(config.updates_per_chunk, stop_at - self.done_updates)
+                    if n not in chunks:
+                        t0 = time.perf_counter()
+                        chunks[n] = Chunk(self.trainer, self.mode, n, self.state)
+                        self.compile_s += time.perf_counter() - t0
+                    problem, metrics, steps_per_s = self._run_chunk(chunks[n], n)
+                    if problem:
+                        print(f"\nstopped: {problem}. The last good checkpoint (update "
+                              f"{self.last_saved}) is kept. Training is deterministic, so "
+                              f"resuming would meet the same numbers: start a new run with a "
+                              f"lower lr or other reward weights.", file=sys.stderr)
+                        code = EXIT_NON_FINITE
+                        break
+                    self._log(metrics, n, steps_per_s, time.perf_counter() - start)
+                    self.done_updates += n
+                    _advance(bar, n, metrics, steps_per_s,
+                             self.done_updates * config.env_steps_per_update)
+                    every = config.checkpoint_every
+                    if self.done_updates // every > self.last_saved // every \
+                            or self.done_updates == stop_at or interrupt.requested:
+                        self._save()
+                    if interrupt.requested and self.done_updates < total:
+                        print(f"\ninterrupted at update {self.done_updates}/{total}; "
+                              f"checkpoint saved. Resume with:\n"
+                              f"  python -m jaxuav.train --resume {self.run_dir}",
+                              file=sys.stderr)
+                        code = EXIT_INTERRUPTED
+                        break
+        except WriteError as err:
+            saved = (f"update {self.last_saved} in "
+                     f"{checkpoint.step_dir(self.mgr, self.last_saved)}"
+                     if self.last_saved else "none yet (a resume starts from update 0)")
+            print(f"\nerror: {err}\nThe last good checkpoint: {saved}; {self.metrics_path} "
+                  f"is trimmed to it on resume. Fix the cause, then:\n"
+                  f"  python -m jaxuav.train --resume {self.run_dir}", file=sys.stderr)
+            code = EXIT_WRITE_FAILED
+        finally:
+            if bar is not None:
+                bar.close()
+        self.elapsed = time.perf_counter() - start
+        return code
 
+    def _run_chunk(self, chunk: Chunk, n: int):
+        """Run one compiled chunk; (problem or None, host metrics, env steps per second)."""
+        t0 = time.perf_counter()
+        try:
+            new_state, metrics = chunk(self.state)
+            metrics = jax.device_get(metrics)
+            problem = _nonfinite(metrics, new_state, self.done_updates)
+        except NonFiniteError as err:
+            return (f"debug check in updates {self.done_updates + 1}-{self.done_updates + n}: "
+                    f"{err}"), None, 0.0
+        dt = time.perf_counter() - t0
+        if not problem:
+            self.state = new_state
+        steps = n * self.config.env_steps_per_update * self.config.num_seeds
+        return problem, metrics, steps / dt
 
-def _truncate_metrics(path: Path, upto: int) -> None:
-    """Keep only rows of updates <= upto, so a resumed run neither repeats nor skips rows."""
-    if not path.exists():
-        return
-    rows = [line for line in path.read_text().splitlines()
-            if line.strip() and json.loads(line)["update"] <= upto]
-    path.write_text("".join(r + "\n" for r in rows))
+    def _log(self, metrics: dict, n: int, steps_per_s: float, elapsed: float) -> None:
+        rows = _rows(metrics, self.done_updates, self.config, steps_per_s, elapsed)
+        try:
+            self.log.append(rows)
+        except OSError as err:
+            raise WriteError(f"could not append updates {self.done_updates + 1}-"
+                             f"{self.done_updates + n} to {self.metrics_path}: {err}") from err
+
+    def _save(self) -> None:
+        step = self.done_updates
+        try:
+            checkpoint.save(self.mgr, step, self.state, self.config_dict)
+        except Exception as err:  # OSError, or orbax's wrapping of it from its writer thread
+            raise WriteError(f"could not write checkpoint {step} to "
+                             f"{checkpoint.step_dir(self.mgr, step)}: "
+                             f"{type(err).__name__}: {err}") from err
+        self.last_saved = step
 
 
 def _progress(total: int, initial: int, enabled: bool):
@@ -294,7 +372,7 @@ def _advance(bar, n: int, metrics: dict, steps_per_s: float, env_steps: int) -> 
 def _finish(run_dir: Path, config: Config, elapsed: float, compile_s: float) -> None:
     from jaxuav.learning_curve import plot_learning_curve
 
-    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    rows = rundir.read_metrics(run_dir / rundir.METRICS)
     last_updates = max(1, math.ceil(0.05 * config.num_updates))
     final = [r for r in rows if r["update"] > config.num_updates - last_updates]
     keys = ["return", "success_rate", "team_success", "crash_rate", "coverage",
@@ -309,7 +387,7 @@ def _finish(run_dir: Path, config: Config, elapsed: float, compile_s: float) -> 
         "final_window_updates": last_updates,
         "mean_steps_per_s": float(np.mean([r["steps_per_s"] for r in rows])),
     }
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    rundir.write_json(run_dir / rundir.SUMMARY, summary)
     plot_learning_curve(rows, run_dir / "learning_curve.png")
     f = summary["final"]
     print(f"done in {elapsed:.0f} s ({compile_s:.0f} s compiling). Final (last {last_updates} updates): return "

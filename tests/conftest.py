@@ -1,4 +1,9 @@
-"""Shared test configuration.
+"""Shared test configuration and helpers.
+
+Compiled programs are shared between tests: every test process (and every `python -m jaxuav...`
+subprocess a test starts, which inherits the environment) uses one persistent XLA compilation
+cache for the session, so the same smoke-sized trainer is compiled once, not once per process.
+The cache returns the very executable that was compiled, so results are unchanged.
 
 The environment tests jit-compile each distinct function once per module (module-scoped
 fixtures); hypothesis examples then reuse those compiled functions, so per-example deadlines are
@@ -7,12 +12,24 @@ meaningless (the first example may include a compile) and are disabled.
 
 from __future__ import annotations
 
+import json
 import os
+import tempfile
+from pathlib import Path
 
 # Keep XLA's CPU thread pool small on CI-sized machines (2 cores) unless the caller says otherwise.
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", tempfile.mkdtemp(prefix="jaxuav-tests-xla-"))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
 from hypothesis import HealthCheck, settings  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = ROOT / "configs"
+TIMING = ("steps_per_s", "time_s")
 
 settings.register_profile(
     "jaxuav",
@@ -21,3 +38,44 @@ settings.register_profile(
     suppress_health_check=[HealthCheck.too_slow],
 )
 settings.load_profile("jaxuav")
+
+
+def metric_rows(run_dir: Path) -> list[dict]:
+    """metrics.jsonl rows without the timing columns (which differ between runs)."""
+    out = []
+    for line in (Path(run_dir) / "metrics.jsonl").read_text().splitlines():
+        row = json.loads(line)
+        out.append({k: v for k, v in row.items() if k not in TIMING})
+    return out
+
+
+def final_arrays(run_dir: Path, step: int) -> dict[str, np.ndarray]:
+    """Every array saved in checkpoint `step` of a run, by leaf name."""
+    from jaxuav import checkpoint
+
+    mgr = checkpoint.manager(run_dir, 3)
+    arrays = mgr.restore(step, args=checkpoint.ocp.args.Composite(
+        state=checkpoint.ocp.args.StandardRestore())).state
+    mgr.close()
+    return {k: np.asarray(v) for k, v in arrays.items()}
+
+
+class Result:
+    def __init__(self, code: int, out: str, err: str):
+        self.returncode, self.stdout, self.stderr = code, out, err
+
+
+@pytest.fixture
+def cli(capsys):
+    """cli("train", *args) runs `python -m jaxuav.train args` in this process (no re-import,
+    compiled programs shared) and returns its exit code, stdout and stderr."""
+    import importlib
+
+    def call(module: str, *args: str) -> Result:
+        main = importlib.import_module(f"jaxuav.{module}").main
+        capsys.readouterr()
+        code = main([str(a) for a in args])
+        out, err = capsys.readouterr()
+        return Result(code, out, err)
+
+    return call

@@ -1,18 +1,14 @@
-"""The smoke config end to end through `python -m jaxuav.train`."""
+"""The smoke config end to end through the `python -m jaxuav.train` command line (run in
+this process; real subprocesses of it are exercised by the resume and crash tests)."""
 
 import json
-import subprocess
-import sys
+
+from conftest import CONFIGS
 
 
-def run(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "jaxuav.train", *args], capture_output=True,
-                          text=True, cwd=cwd, timeout=600)
-
-
-def test_smoke_run_writes_every_artefact(tmp_path):
+def test_smoke_run_writes_every_artefact(tmp_path, cli):
     out = tmp_path / "run"
-    proc = run("--config", "configs/smoke.toml", "--out", str(out), "--no-progress")
+    proc = cli("train", "--config", CONFIGS / "smoke.toml", "--out", out, "--no-progress")
     assert proc.returncode == 0, proc.stderr[-2000:]
     for name in ("config.json", "metrics.jsonl", "summary.json", "learning_curve.png"):
         assert (out / name).exists(), name
@@ -28,12 +24,15 @@ def test_smoke_run_writes_every_artefact(tmp_path):
                   if p.name.isdigit()) == [4, 8]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["updates"] == num_updates
+    assert "done in" in proc.stdout
 
 
-def test_bad_override_fails_fast_with_the_key(tmp_path):
+def test_bad_override_fails_fast_with_the_key(tmp_path, cli):
     # Overrides may come before, between or after the options.
-    proc = run("lrr=1e-3", "--out", str(tmp_path / "x"), "num_envs=0")
+    proc = cli("train", "lrr=1e-3", "--out", tmp_path / "x", "num_envs=0",
+               "env.sensing_radius=inf")
     assert proc.returncode == 2
     assert "lrr: unknown key; did you mean 'lr'?" in proc.stderr
     assert "num_envs: must be >= 1" in proc.stderr
+    assert "env.sensing_radius: must be a finite number, got inf" in proc.stderr
     assert not (tmp_path / "x").exists()  # nothing written, nothing compiled

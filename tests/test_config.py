@@ -32,6 +32,16 @@ BAD = [
     (["env.num_uavs=0"], "env.num_uavs", ">= 1"),
     (["env.wind_std=-1"], "env.wind_std", ">= 0"),
     (["lr"], "lr", "key=value"),
+    # Non-finite numbers are never meaningful here: each is refused by key.
+    (["env.sensing_radius=inf"], "env.sensing_radius", "finite"),
+    (["env.arena_size=nan"], "env.arena_size", "finite"),
+    (["env.wind_mean=[0,inf,0]"], "env.wind_mean", "finite"),
+    (["env.obstacle_height=[15,-inf]"], "env.obstacle_height", "finite"),
+    (["env.max_speed_h=-inf"], "env.max_speed_h", "finite"),
+    (["lr=inf"], "lr", "finite"),
+    (["gae_lambda=nan"], "gae_lambda", "finite"),
+    (["init_log_std=-inf"], "init_log_std", "finite"),
+    (["max_grad_norm=inf"], "max_grad_norm", "finite"),
 ]
 
 
@@ -59,7 +69,9 @@ def test_defaults_are_the_default_file_and_round_trip():
 
 def test_every_shipped_config_loads():
     import pathlib
-    for path in pathlib.Path("configs").glob("*.toml"):
+    paths = sorted((pathlib.Path(__file__).parent.parent / "configs").glob("*.toml"))
+    assert len(paths) >= 3  # found wherever pytest runs from
+    for path in paths:
         load(path)
 
 

@@ -3,15 +3,16 @@ the run's own config, and a standalone act function equal to the trainer's polic
 
 import dataclasses
 import json
-import subprocess
-import sys
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from conftest import CONFIGS
 from jaxuav import config as config_module
+from jaxuav import runner
+from jaxuav.config import load
 from jaxuav.evaluate import evaluate
 from jaxuav.policy import PolicyLoadError, initial_actor_hidden, load_policy, make_act
 from jaxuav.mappo.agent import make_agent
@@ -21,18 +22,13 @@ from jaxuav.train import make_env
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("eval") / "run"
-    proc = subprocess.run([sys.executable, "-m", "jaxuav.train", "--config",
-                           "configs/smoke.toml", "--out", str(out), "--no-progress"],
-                          capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert runner.run(load(CONFIGS / "smoke.toml"), out, progress=False) == 0
     return out
 
 
-def test_evaluate_writes_artefacts_with_consistent_metrics(run_dir):
+def test_evaluate_writes_artefacts_with_consistent_metrics(run_dir, cli):
     # An env override after the options (here the default value, so results are unchanged).
-    proc = subprocess.run([sys.executable, "-m", "jaxuav.evaluate", str(run_dir),
-                           "--episodes", "32", "env.wind_std=0.0"],
-                          capture_output=True, text=True, timeout=600)
+    proc = cli("evaluate", run_dir, "--episodes", "32", "env.wind_std=0.0")
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "policy_mean" in proc.stdout and "reference" in proc.stdout
     out = run_dir / "eval"
@@ -99,16 +95,14 @@ def test_more_uavs_than_trained_and_shape_overrides_refused(run_dir, tmp_path):
         evaluate(run_dir, episodes=8, overrides=["fc_size=64"], pictures=False)
 
 
-def test_bad_run_dirs_say_what_is_wrong(tmp_path):
+def test_bad_run_dirs_say_what_is_wrong(tmp_path, cli):
     with pytest.raises(PolicyLoadError, match="does not exist"):
         load_policy(tmp_path / "missing")
     (tmp_path / "empty").mkdir()
     with pytest.raises(PolicyLoadError, match="no config.json"):
         load_policy(tmp_path / "empty")
-    proc = subprocess.run([sys.executable, "-m", "jaxuav.evaluate", str(tmp_path / "missing")],
-                          capture_output=True, text=True, timeout=300)
+    proc = cli("evaluate", tmp_path / "missing")
     assert proc.returncode == 2 and "does not exist" in proc.stderr
-    assert "Traceback" not in proc.stderr
 
 
 def test_exported_act_matches_the_trainers_policy(run_dir):
@@ -130,11 +124,8 @@ def test_exported_act_matches_the_trainers_policy(run_dir):
 
 def test_each_seed_of_a_multi_seed_run_can_be_evaluated(tmp_path):
     out = tmp_path / "two_seeds"
-    proc = subprocess.run([sys.executable, "-m", "jaxuav.train", "--config",
-                           "configs/smoke.toml", "--out", str(out), "--no-progress",
-                           "num_seeds=2", "total_timesteps=512"],
-                          capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    config = load(CONFIGS / "smoke.toml", ["num_seeds=2", "total_timesteps=512"])
+    assert runner.run(config, out, progress=False) == 0
     first = evaluate(out, episodes=8, pictures=False)
     second = evaluate(out, episodes=8, pictures=False, seed_index=1)
     assert (out / "eval" / "metrics.json").exists()

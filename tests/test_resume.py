@@ -1,7 +1,12 @@
-"""Nothing lost: checkpoints round-trip, resume is exact, interruption saves, damage is found."""
+"""Nothing lost: checkpoints round-trip, resume is exact, interruption saves, damage is found
+and moved aside, failed writes stop cleanly and resume once fixed.
 
+Most runs go through the CLI in this process (the `cli` fixture); the resume-exactness and
+signal tests use real subprocesses, since that is what they are about.
+"""
+
+import errno
 import json
-import os
 import shutil
 import signal
 import subprocess
@@ -9,21 +14,23 @@ import sys
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxuav import checkpoint
+from conftest import CONFIGS, final_arrays, metric_rows
+from jaxuav import checkpoint, rundir, runner
 from jaxuav.config import load
+from jaxuav.evaluate import evaluate
+from jaxuav.policy import PolicyLoadError, load_policy
 from jaxuav.runner import seed_keys
 from jaxuav.train import Trainer
 
-SMOKE = ["--config", "configs/smoke.toml", "--no-progress"]
-TIMING = ("steps_per_s", "time_s")
+SMOKE = ["--config", str(CONFIGS / "smoke.toml"), "--no-progress"]
 
 
-def train(*args, timeout=600):
-    return subprocess.run([sys.executable, "-m", "jaxuav.train", *args], capture_output=True,
-                          text=True, timeout=timeout)
+def saved_steps(run_dir):
+    return sorted(int(p.name) for p in (run_dir / "checkpoints").iterdir() if p.name.isdigit())
 
 
 def start_training(run_dir, *overrides):
@@ -38,24 +45,8 @@ def wait_for(condition, timeout=300):
         time.sleep(0.2)
 
 
-def rows(run_dir):
-    out = []
-    for line in (run_dir / "metrics.jsonl").read_text().splitlines():
-        row = json.loads(line)
-        out.append({k: v for k, v in row.items() if k not in TIMING})
-    return out
-
-
-def final_arrays(run_dir, step):
-    mgr = checkpoint.manager(run_dir, 3)
-    arrays = mgr.restore(step, args=checkpoint.ocp.args.Composite(
-        state=checkpoint.ocp.args.StandardRestore())).state
-    mgr.close()
-    return {k: np.asarray(v) for k, v in arrays.items()}
-
-
 def test_full_state_round_trip(tmp_path):
-    config = load("configs/smoke.toml", ["env.num_obstacles=0", "num_seeds=2"])
+    config = load(CONFIGS / "smoke.toml", ["env.num_obstacles=0", "num_seeds=2"])
     trainer = Trainer(config)
     state = jax.jit(jax.vmap(trainer.init))(seed_keys(config))
     state, _ = jax.jit(jax.vmap(lambda s: trainer.run(s, 1)))(state)
@@ -71,44 +62,13 @@ def test_full_state_round_trip(tmp_path):
         np.testing.assert_array_equal(np.asarray(data(x)), np.asarray(data(y)))
 
 
-def test_resume_in_a_fresh_process_is_exact(tmp_path):
-    straight, split = tmp_path / "straight", tmp_path / "split"
-    assert train(*SMOKE, "--out", str(straight)).returncode == 0
-    first = train(*SMOKE, "--out", str(split), "--max-updates", "4")
-    assert first.returncode == 0 and "--resume" in first.stdout
-    assert len(rows(split)) == 4
-    second = train("--resume", str(split), "--no-progress")
-    assert second.returncode == 0, second.stderr[-2000:]
-    assert rows(split) == rows(straight)  # no row missing, none repeated, same numbers
-    a, b = final_arrays(straight, 8), final_arrays(split, 8)
-    assert a.keys() == b.keys()
-    for k in a:
-        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
-
-
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_interrupt_saves_then_resume_finishes(tmp_path, sig):
-    run_dir = tmp_path / "run"
-    proc = start_training(run_dir, "total_timesteps=8192", "updates_per_chunk=2",
-                          "checkpoint_every=100")
-    metrics = run_dir / "metrics.jsonl"
-    wait_for(lambda: metrics.exists() and metrics.read_text().strip())
-    proc.send_signal(sig)
-    out, err = proc.communicate(timeout=300)
-    assert proc.returncode == 130, err[-2000:]
-    assert "--resume" in err
-    saved = sorted(int(p.name) for p in (run_dir / "checkpoints").iterdir() if p.name.isdigit())
-    assert saved and saved[-1] == len(rows(run_dir)) < 32
-    done = train("--resume", str(run_dir), "--no-progress")
-    assert done.returncode == 0, done.stderr[-2000:]
-    assert [r["update"] for r in rows(run_dir)] == list(range(1, 33))
-
-
 @pytest.fixture(scope="module")
 def finished_run(tmp_path_factory):
+    """A finished 16-update smoke run with checkpoints 8, 12, 16."""
     run_dir = tmp_path_factory.mktemp("finished") / "run"
-    proc = train(*SMOKE, "--out", str(run_dir), "keep_checkpoints=3")
-    assert proc.returncode == 0
+    config = load(CONFIGS / "smoke.toml", ["total_timesteps=4096", "keep_checkpoints=3"])
+    assert runner.run(config, run_dir, progress=False) == 0
+    assert saved_steps(run_dir) == [8, 12, 16]
     return run_dir
 
 
@@ -118,89 +78,216 @@ def _copy(run_dir, tmp_path):
     return dst
 
 
-def test_damaged_latest_checkpoint_falls_back_to_previous(finished_run, tmp_path):
-    run_dir = _copy(finished_run, tmp_path)
-    files = [p for p in (run_dir / "checkpoints" / "8" / "state").rglob("*")
-             if p.is_file() and p.stat().st_size > 0 and "d" == p.parent.name]
+def test_resume_in_a_fresh_process_is_exact(finished_run, tmp_path, cli):
+    split = tmp_path / "split"
+    first = cli("train", *SMOKE, "--out", split, "total_timesteps=4096", "keep_checkpoints=3",
+                "--max-updates", "4")
+    assert first.returncode == 0 and "--resume" in first.stdout
+    assert len(metric_rows(split)) == 4
+    second = subprocess.run([sys.executable, "-m", "jaxuav.train", "--resume", str(split),
+                             "--no-progress"], capture_output=True, text=True, timeout=600)
+    assert second.returncode == 0, second.stderr[-2000:]
+    assert metric_rows(split) == metric_rows(finished_run)  # none missing or repeated
+    a, b = final_arrays(finished_run, 16), final_arrays(split, 16)
+    assert a.keys() == b.keys()
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_interrupt_saves_then_resume_finishes(tmp_path, sig, cli):
+    run_dir = tmp_path / "run"
+    proc = start_training(run_dir, "total_timesteps=8192", "updates_per_chunk=2",
+                          "checkpoint_every=100")
+    metrics = run_dir / "metrics.jsonl"
+    wait_for(lambda: metrics.exists() and metrics.read_text().strip())
+    proc.send_signal(sig)
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 130, err[-2000:]
+    assert "--resume" in err
+    saved = saved_steps(run_dir)
+    assert saved and saved[-1] == len(metric_rows(run_dir)) < 32
+    done = cli("train", "--resume", run_dir, "--no-progress")
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert [r["update"] for r in metric_rows(run_dir)] == list(range(1, 33))
+
+
+def truncate_one_array_file(run_dir, step):
+    files = sorted(p for p in (run_dir / "checkpoints" / str(step) / "state").rglob("*")
+                   if p.is_file() and p.stat().st_size > 0 and p.parent.name == "d")
     assert files
-    for f in files:  # truncate the array data files of the latest checkpoint
-        f.write_bytes(f.read_bytes()[: f.stat().st_size // 3])
-    proc = train("--resume", str(run_dir), "--no-progress", "--max-updates", "0")
+    files[0].write_bytes(files[0].read_bytes()[: files[0].stat().st_size // 3])
+
+
+def test_damaged_latest_checkpoint_is_set_aside_and_the_work_saved_again(
+        finished_run, tmp_path, cli):
+    """The reported sequence: the latest checkpoint damaged (commit markers intact), resume,
+    then evaluate: the retrained state must be saved and evaluable."""
+    run_dir = _copy(finished_run, tmp_path)
+    rundir.trim_metrics(run_dir / "metrics.jsonl", 16)
+    truncate_one_array_file(run_dir, 16)
+    proc = cli("train", "--resume", run_dir, "--no-progress")
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert "checkpoint 8" in proc.stderr and "trying an earlier checkpoint" in proc.stderr
-    assert "resumed" in proc.stdout and "at update 4" in proc.stdout
+    assert "checkpoint 16" in proc.stderr and "trying an earlier checkpoint" in proc.stderr
+    moved = run_dir / "damaged_checkpoints" / "16-1"
+    assert f"moved it to {moved}" in proc.stderr
+    assert "checkpoint 16" in (moved / "REASON.txt").read_text()
+    assert "at update 12" in proc.stdout and "done" in proc.stdout
+    assert saved_steps(run_dir) == [8, 12, 16]  # the set-aside one does not count
+    assert metric_rows(run_dir) == metric_rows(finished_run)
+    for k, v in final_arrays(finished_run, 16).items():  # retrained exactly, and saved
+        np.testing.assert_array_equal(final_arrays(run_dir, 16)[k], v, err_msg=k)
+    metrics = evaluate(run_dir, episodes=4, pictures=False)
+    assert metrics["checkpoint"] == 16
 
 
-def test_foreign_checkpoint_is_refused_with_the_difference(finished_run, tmp_path):
+def test_evaluation_falls_back_past_a_damaged_checkpoint_and_names_it(
+        finished_run, tmp_path, capsys):
+    run_dir = _copy(finished_run, tmp_path)
+    truncate_one_array_file(run_dir, 16)
+    capsys.readouterr()
+    _, _, step = load_policy(run_dir)
+    assert step == 12
+    assert "checkpoint 16" in capsys.readouterr().err
+    with pytest.raises(PolicyLoadError, match=r"checkpoint 16.*readable checkpoints: \[8, 12\]"):
+        load_policy(run_dir, step=16)
+    assert saved_steps(run_dir) == [8, 12, 16]  # evaluation never moves anything
+
+
+def test_foreign_checkpoint_is_refused_with_the_difference(finished_run, tmp_path, cli):
     run_dir = _copy(finished_run, tmp_path)
     config = json.loads((run_dir / "config.json").read_text())
     config["env"]["num_uavs"] = 3
     (run_dir / "config.json").write_text(json.dumps(config))
-    proc = train("--resume", str(run_dir), "--no-progress")
-    assert proc.returncode != 0
+    proc = cli("train", "--resume", run_dir, "--no-progress")
+    assert proc.returncode == 2
     assert "different config" in proc.stderr and "env" in proc.stderr
-    assert "Traceback" not in proc.stderr
+    assert saved_steps(run_dir) == [8, 12, 16]  # foreign is not damaged: nothing moved
 
 
-def test_deleted_commit_marker_falls_back(finished_run, tmp_path):
+def test_deleted_commit_marker_falls_back(finished_run, tmp_path, cli):
     run_dir = _copy(finished_run, tmp_path)
-    (run_dir / "checkpoints" / "8" / "commit_success.txt").unlink()
-    proc = train("--resume", str(run_dir), "--no-progress", "--max-updates", "0")
+    (run_dir / "checkpoints" / "16" / "commit_success.txt").unlink()
+    proc = cli("train", "--resume", run_dir, "--no-progress", "--max-updates", "0")
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert "checkpoint 8: incomplete, missing commit_success.txt" in proc.stderr
-    assert "at update 4" in proc.stdout
+    assert "checkpoint 16: incomplete, missing commit_success.txt" in proc.stderr
+    assert "at update 12" in proc.stdout
+    assert (run_dir / "damaged_checkpoints" / "16-1").is_dir()
 
 
-def test_stray_temporary_directory_is_ignored(finished_run, tmp_path):
+def test_stray_temporary_directory_is_ignored(finished_run, tmp_path, cli):
     run_dir = _copy(finished_run, tmp_path)
-    stray = run_dir / "checkpoints" / "12.orbax-checkpoint-tmp-1234567"
+    stray = run_dir / "checkpoints" / "20.orbax-checkpoint-tmp-1234567"
     (stray / "state").mkdir(parents=True)
     (stray / "state" / "junk").write_bytes(b"\0" * 100)
-    proc = train("--resume", str(run_dir), "--no-progress", "--max-updates", "0")
+    proc = cli("train", "--resume", run_dir, "--no-progress", "--max-updates", "0")
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert "at update 8" in proc.stdout
+    assert "at update 16" in proc.stdout
 
 
-def test_other_format_version_is_refused_by_name(finished_run, tmp_path):
+def test_other_format_version_is_refused_by_name(finished_run, tmp_path, cli):
     run_dir = _copy(finished_run, tmp_path)
-    for step in (4, 8):
+    for step in (8, 12, 16):
         meta = run_dir / "checkpoints" / str(step) / "meta" / "metadata"
         data = json.loads(meta.read_text())
         data["format_version"] = 99
         meta.write_text(json.dumps(data))
-    proc = train("--resume", str(run_dir), "--no-progress")
+    proc = cli("train", "--resume", run_dir, "--no-progress")
     assert proc.returncode == 2
+    assert "checkpoint 16: format version 99" in proc.stderr
     assert "checkpoint 8: format version 99" in proc.stderr
-    assert "checkpoint 4: format version 99" in proc.stderr
-    assert "Traceback" not in proc.stderr
 
 
-def test_non_finite_values_stop_the_run_and_keep_the_last_good_checkpoint(tmp_path):
+def test_a_fresh_run_never_overwrites_a_run_with_checkpoints(finished_run, tmp_path, cli):
+    run_dir = _copy(finished_run, tmp_path)
+    before = (run_dir / "metrics.jsonl").read_text()
+    proc = cli("train", *SMOKE, "--out", run_dir)
+    assert proc.returncode == 2 and "--resume" in proc.stderr
+    assert (run_dir / "metrics.jsonl").read_text() == before
+
+
+@pytest.fixture
+def poison_after(monkeypatch):
+    """Poison the parameters with NaN once `update` updates are done, as a numerical blow-up
+    inside the compiled step would."""
+    def install(update: int):
+        original = runner.Chunk.__call__
+
+        def poisoned(self, state):
+            if int(np.max(state.update)) >= update:
+                state = state.replace(params=jax.tree.map(lambda x: x * jnp.nan, state.params))
+            return original(self, state)
+
+        monkeypatch.setattr(runner.Chunk, "__call__", poisoned)
+    return install
+
+
+def test_non_finite_values_stop_the_run_and_keep_the_last_good_checkpoint(
+        tmp_path, cli, poison_after, monkeypatch):
     run_dir = tmp_path / "run"
-    env = dict(os.environ, JAXUAV_TEST_NAN_AFTER_UPDATE="4")
-    proc = subprocess.run([sys.executable, "-m", "jaxuav.train", *SMOKE, "--out", str(run_dir)],
-                          capture_output=True, text=True, timeout=600, env=env)
+    poison_after(4)
+    proc = cli("train", *SMOKE, "--out", run_dir)
     assert proc.returncode == 3, proc.stderr[-2000:]
     assert "became non-finite at update 5" in proc.stderr
     assert "last good checkpoint (update 4)" in proc.stderr
-    assert [r["update"] for r in rows(run_dir)] == [1, 2, 3, 4]
-    saved = sorted(int(p.name) for p in (run_dir / "checkpoints").iterdir() if p.name.isdigit())
-    assert saved == [4]
+    assert [r["update"] for r in metric_rows(run_dir)] == [1, 2, 3, 4]
+    assert saved_steps(run_dir) == [4]
     arrays = final_arrays(run_dir, 4)
     assert all(np.isfinite(v).all() for k, v in arrays.items() if v.dtype.kind == "f")
-    resumed = train("--resume", str(run_dir), "--no-progress")
+    monkeypatch.undo()
+    resumed = cli("train", "--resume", run_dir, "--no-progress")
     assert resumed.returncode == 0, resumed.stderr[-2000:]
 
 
-def test_debug_checks_name_the_first_non_finite_operation(tmp_path):
-    run_dir = tmp_path / "run"
-    env = dict(os.environ, JAXUAV_TEST_NAN_AFTER_UPDATE="4")
-    proc = subprocess.run([sys.executable, "-m", "jaxuav.train", *SMOKE, "--out", str(run_dir),
-                           "debug_checks=true"],
-                          capture_output=True, text=True, timeout=600, env=env)
+def test_debug_checks_name_the_first_non_finite_operation(tmp_path, cli, poison_after):
+    poison_after(4)
+    proc = cli("train", *SMOKE, "--out", tmp_path / "run", "debug_checks=true")
     assert proc.returncode == 3, proc.stderr[-2000:]
     assert "debug check in updates 5-8" in proc.stderr and "nan" in proc.stderr.lower()
     assert "last good checkpoint (update 4)" in proc.stderr
+
+
+def disk_full(*_args, **_kwargs):
+    raise OSError(errno.ENOSPC, "No space left on device")
+
+
+@pytest.mark.parametrize("what", ["checkpoint", "metrics"])
+def test_a_failed_write_stops_cleanly_and_resume_works_once_fixed(
+        finished_run, tmp_path, cli, monkeypatch, what):
+    """Disk full on the second checkpoint (update 12), or on the metrics rows of updates
+    13-16: the run stops naming the path and the last good checkpoint, and resumes exactly."""
+    run_dir = tmp_path / "run"
+    args = [*SMOKE, "--out", run_dir, "total_timesteps=4096", "keep_checkpoints=3"]
+    if what == "checkpoint":
+        original = checkpoint.save
+        monkeypatch.setattr(checkpoint, "save", lambda mgr, step, *a: disk_full() if step == 12
+                            else original(mgr, step, *a))
+        named = f"could not write checkpoint 12 to {run_dir.absolute()}/checkpoints/12"
+        last_good = 8
+    else:
+        original = rundir.MetricsLog.append
+        monkeypatch.setattr(rundir.MetricsLog, "append", lambda log, rows: disk_full()
+                            if rows[0]["update"] == 13 else original(log, rows))
+        named = f"could not append updates 13-16 to {run_dir}/metrics.jsonl"
+        last_good = 12
+    proc = cli("train", *args)
+    assert proc.returncode == 4, proc.stderr[-2000:]
+    assert named in proc.stderr and "No space left on device" in proc.stderr
+    assert f"The last good checkpoint: update {last_good}" in proc.stderr
+    assert "--resume" in proc.stderr
+    assert saved_steps(run_dir) == list(range(4, last_good + 1, 4))  # checkpoint_every 4
+    monkeypatch.undo()  # the disk has room again
+    resumed = cli("train", "--resume", run_dir, "--no-progress")
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert metric_rows(run_dir) == metric_rows(finished_run)
+
+
+def test_torn_metrics_line_is_skipped_and_trimmed(tmp_path):
+    path = tmp_path / "metrics.jsonl"
+    path.write_text('{"update": 1}\n{"update": 2}\n{"upd')
+    assert rundir.read_metrics(path) == [{"update": 1}, {"update": 2}]
+    rundir.trim_metrics(path, 1)
+    assert path.read_text() == '{"update": 1}\n'
 
 
 def test_first_signal_requests_a_stop_and_a_second_quits_at_once():
