@@ -15,13 +15,14 @@ import time
 import jax
 import numpy as np
 
-from jaxuav.baselines import random_action, reference_policy, rollout_stats
+from jaxuav.baselines import random_policy, reference_policy
+from jaxuav.evaluation import rollout_stats
 from jaxuav.env import UAVEnv
 from common import default_out, write_results  # benchmarks/common.py
 
 POLICIES = {
     "reference": lambda env, params: reference_policy(env, params),
-    "random": lambda env, params: random_action,
+    "random": lambda env, params: random_policy(env.action_size),
 }
 
 

@@ -1,4 +1,4 @@
-"""Policy latency: wall-clock time of one decision of the jitted actor (`jaxuav.policy.make_act`).
+"""Policy latency: wall-clock time of one decision of the jitted actor (`jaxuav.Policy.act`).
 
 Freshly initialised actor parameters (nothing is trained: the latency does not depend on the
 weights' values) with the default config (`jaxuav.config.load()`). One call acts for one UAV
@@ -20,28 +20,30 @@ import numpy as np
 
 from jaxuav.config import load
 from jaxuav.mappo.agent import make_agent
-from jaxuav.policy import initial_actor_hidden, make_act
-from jaxuav.train import make_env
+from jaxuav.policy import Policy
+from jaxuav.registry import make_env
 from common import default_out, write_results  # benchmarks/common.py
 
 
-def measure(config, actor_params, obs_size: int, num_uavs: int, deterministic: bool,
-            calls: int, warmup: int = 50) -> dict:
-    act = make_act(config, deterministic)
+def measure(policy: Policy, obs_size: int, num_uavs: int, deterministic: bool, calls: int,
+            warmup: int = 50) -> dict:
     obs = jax.random.normal(jax.random.key(1), (num_uavs, obs_size))
-    hidden = initial_actor_hidden(config, num_uavs)
+    hidden = policy.init_hidden(num_uavs)
     starts = jnp.zeros(num_uavs, bool)
     key = jax.random.key(2)
-    args = (actor_params, obs, hidden, starts) + (() if deterministic else (key,))
+
+    def act():
+        return policy.act(obs, hidden, starts, key=key, deterministic=deterministic)
+
     t0 = time.perf_counter()
-    jax.block_until_ready(act(*args))
+    jax.block_until_ready(act())
     first_s = time.perf_counter() - t0  # trace + compile + first run
     for _ in range(warmup):
-        jax.block_until_ready(act(*args))
+        jax.block_until_ready(act())
     times = np.empty(calls)
     for i in range(calls):
         t0 = time.perf_counter()
-        jax.block_until_ready(act(*args))
+        jax.block_until_ready(act())
         times[i] = time.perf_counter() - t0
     times_us = times * 1e6
     return {"num_uavs": num_uavs, "deterministic": deterministic, "calls": calls,
@@ -57,18 +59,20 @@ def main() -> None:
     ap.add_argument("--out", default=default_out(__file__, "policy_latency.json"))
     args = ap.parse_args()
     config = load()
-    obs_size = make_env(config).obs_size
-    agent = make_agent(config)
-    h = initial_actor_hidden(config, 1)
-    actor_params = agent.actor.init(jax.random.key(0), h, jnp.zeros((1, 1, obs_size)),
-                                    jnp.zeros((1, 1), bool))
+    env = make_env(config)
+    obs_size = env.obs_size
+    agent = make_agent(config, env.num_agents, env.action_size)
+    h = agent.init_hidden(1)[0]
+    actor_params = agent.actor.init(jax.random.key(0), tuple(x[:1] for x in h),
+                                    jnp.zeros((1, 1, obs_size)), jnp.zeros((1, 1), bool))
+    policy = Policy(config, actor_params, env.action_size)
     print(f"actor: rnn={config.rnn} cell={config.cell} fc_size={config.fc_size} "
           f"rnn_size={config.rnn_size}, obs_size={obs_size}; {args.calls} calls each")
     print(f"{'UAVs':>4} {'action':>8} {'first call s':>12} {'median us':>10} {'p99 us':>9}")
     rows = []
     for num_uavs in (1, args.group):
         for deterministic in (True, False):
-            r = measure(config, actor_params, obs_size, num_uavs, deterministic, args.calls)
+            r = measure(policy, obs_size, num_uavs, deterministic, args.calls)
             rows.append(r)
             print(f"{num_uavs:>4} {'mean' if deterministic else 'sampled':>8} "
                   f"{r['first_call_s']:>12.2f} {r['median_us']:>10.0f} {r['p99_us']:>9.0f}",

@@ -21,8 +21,8 @@ import time
 import jax
 
 from jaxuav.config import load
-from jaxuav.runner import Chunk, seed_keys
-from jaxuav.train import Trainer
+from jaxuav.mappo.trainer import Trainer, seed_keys
+from jaxuav.runner import Chunk
 from common import default_out, write_results  # benchmarks/common.py
 
 BASE = {"num_seeds": 1, "num_envs": 16, "rnn": "both", "env.num_uavs": 4,

@@ -1,3 +1,42 @@
-"""jaxuav: multi-UAV path planning with multi-agent PPO, entirely in JAX."""
+"""jaxuav: multi-UAV path planning with multi-agent PPO, entirely in JAX.
+
+    env, params = jaxuav.make("UAV-v0")                     # a named scenario
+    train = jaxuav.make_train(jaxuav.load_config("smoke"))  # train(key), pure and jittable
+    jaxuav.run(jaxuav.load_config("smoke"), "runs/smoke")   # the CLI's run, from Python
+    policy = jaxuav.Policy.load("runs/smoke")               # a trained actor, ready to fly
+
+The names below are loaded on first use, so `import jaxuav.env` (or any library module) does
+not import the host layer (runner, commands).
+"""
+
+import importlib
 
 __version__ = "0.1.0"
+
+_EXPORTS = {  # name: (module, attribute)
+    "make": ("jaxuav.registry", "make"),
+    "make_env": ("jaxuav.registry", "make_env"),
+    "make_train": ("jaxuav.mappo.trainer", "make_train"),
+    "run": ("jaxuav.runner", "run"),
+    "evaluate": ("jaxuav.evaluate", "evaluate"),
+    "Policy": ("jaxuav.policy", "Policy"),
+    "Config": ("jaxuav.config", "Config"),
+    "ConfigError": ("jaxuav.config", "ConfigError"),
+    "load_config": ("jaxuav.config", "load"),
+    "MultiAgentEnv": ("jaxuav.env", "MultiAgentEnv"),
+    "UAVEnv": ("jaxuav.env", "UAVEnv"),
+    "RendezvousEnv": ("jaxuav.env", "RendezvousEnv"),
+}
+
+__all__ = ["__version__", *_EXPORTS]
+
+
+def __getattr__(name: str):
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'jaxuav' has no attribute {name!r}")
+    module, attribute = _EXPORTS[name]
+    return getattr(importlib.import_module(module), attribute)
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)

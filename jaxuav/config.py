@@ -21,6 +21,7 @@ from jaxuav.env.types import EnvParams
 
 ENV_SHAPE_KEYS = ("num_uavs", "num_obstacles", "grid_size", "num_neighbours",
                   "num_obstacles_observed", "patch_half", "num_rays")
+ENV_KEYS = ENV_SHAPE_KEYS + ("scenario",)
 
 
 @dataclass(frozen=True)
@@ -34,6 +35,8 @@ class EnvConfig:
     num_obstacles_observed: int = 3
     patch_half: int = 2
     num_rays: int = 16  # horizontal range rays (0: none)
+    # A named scenario (jaxuav.make): its shapes and params are the defaults of the keys here.
+    scenario: str = "UAV-v0"
     # EnvParams overrides, e.g. {"max_steps": 100, "reward_weights": [1, 1, 0]}.
     params: dict = field(default_factory=dict)
 
@@ -81,6 +84,7 @@ class Config:
     checkpoint_every: int = 100  # updates between checkpoints (and always at the end)
     keep_checkpoints: int = 3
     debug_checks: bool = False  # check every op for NaN/inf inside the compiled step (slow)
+    tensorboard: bool = False  # also write the metrics as TensorBoard scalars (extra: tensorboard)
 
     env: EnvConfig = field(default_factory=EnvConfig)
 
@@ -138,7 +142,7 @@ def _param_fields() -> dict[str, Any]:
 
 def all_keys() -> list[str]:
     top = [k for k in _fields(Config) if k != "env"]
-    env = [f"env.{k}" for k in ENV_SHAPE_KEYS] + [f"env.{k}" for k in _param_fields()]
+    env = [f"env.{k}" for k in ENV_KEYS] + [f"env.{k}" for k in _param_fields()]
     return top + env
 
 
@@ -199,6 +203,7 @@ def _flatten(tree: dict, prefix: str = "") -> dict[str, Any]:
 def build(values: dict[str, Any]) -> Config:
     """Config from flat `{"lr": 1e-3, "env.num_uavs": 8, ...}`; raises ConfigError."""
     problems: list[str] = []
+    values = _with_scenario_defaults(values, problems)
     top_fields, env_fields, param_defaults = _fields(Config), _fields(EnvConfig), _param_fields()
     top, env, params = {}, {}, {}
     for key, value in values.items():
@@ -211,7 +216,7 @@ def build(values: dict[str, Any]) -> Config:
                         problems.append(_unknown(values_key))
                     else:
                         params[pk] = pv
-            elif name in ENV_SHAPE_KEYS:
+            elif name in ENV_KEYS:
                 value, problem = _check_type(key, value, env_fields[name])
                 if problem:
                     problems.append(problem)
@@ -240,6 +245,22 @@ def build(values: dict[str, Any]) -> Config:
     if problems:
         raise ConfigError(problems)
     return config
+
+
+def _with_scenario_defaults(values: dict[str, Any], problems: list[str]) -> dict[str, Any]:
+    """values, with the shapes and params of the named scenario (env.scenario) as defaults."""
+    from jaxuav import registry
+
+    name = values.get("env.scenario", EnvConfig.scenario)
+    if name not in registry.uav_scenario_names():
+        problems.append(f"env.scenario: {name!r} is not a UAV scenario; choose one of "
+                        f"{', '.join(registry.uav_scenario_names())}")
+        return {k: v for k, v in values.items() if k != "env.scenario"}
+    saved_params = values.get("env.params", {}) if isinstance(values.get("env.params"),
+                                                              dict) else {}
+    defaults = {k: v for k, v in registry.config_defaults(name).items()
+                if k[4:] not in saved_params}
+    return {**defaults, **values}
 
 
 def _check_params(params: dict, defaults: dict) -> list[str]:
@@ -325,13 +346,24 @@ def validate(c: Config) -> list[str]:
 
 
 # ------------------------------------------------------------------------------ entry points
+SHIPPED = Path(__file__).parent / "configs"  # the configs shipped with the package
+
+
+def shipped_configs() -> list[str]:
+    return sorted(p.stem for p in SHIPPED.glob("*.toml"))
+
+
 def load(path: str | Path | None = None, overrides: list[str] | tuple = ()) -> Config:
-    """Defaults, then the TOML (or saved JSON) file at `path`, then `key=value` overrides."""
+    """Defaults, then the TOML (or saved JSON) file at `path` (or a shipped config by name,
+    e.g. "paper"), then `key=value` overrides."""
     values: dict[str, Any] = {}
     if path is not None:
         path = Path(path)
+        if not path.exists() and str(path) in shipped_configs():
+            path = SHIPPED / f"{path}.toml"
         if not path.exists():
-            raise ConfigError([f"--config: file {path} does not exist"])
+            raise ConfigError([f"--config: file {path} does not exist (shipped configs: "
+                               f"{', '.join(shipped_configs())})"])
         text = path.read_text()
         try:
             tree = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)

@@ -6,11 +6,13 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 import jax
 import numpy as np
 
-from jaxuav.baselines import reference_policy, rollout_episode
+from jaxuav.baselines import reference_policy
+from jaxuav.evaluation import rollout_episode
 from jaxuav.env import UAVEnv
 from jaxuav.plotting import plot_episode
 
@@ -30,15 +32,17 @@ def run(num_uavs: int = 4, seed: int = 0, out: str = "demo.png") -> str:
     return summary
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m jaxuav.demo",
+                                 description=__doc__.splitlines()[0])
     ap.add_argument("--num-uavs", type=int, default=4)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="demo.png", help="PNG file to write")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     print(run(args.num_uavs, args.seed, args.out))
     print(f"wrote {args.out}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

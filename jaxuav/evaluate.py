@@ -3,39 +3,55 @@
 Reloads the run's own config and checkpoint (never the current defaults), rolls out N episodes
 with the policy's mean action and with sampled actions, and the same scenarios (same keys)
 with the reference controller and a random policy, then writes RUN_DIR/eval/metrics.json, a
-picture of a few episodes, an animation of the first (episode_0.gif), and waypoint CSVs, and
-prints a summary table.
+picture of a few episodes, an animation of the first (episode_0.gif), an interactive 3D replay
+of them (replay.html, self-contained), and waypoint CSVs, and prints a summary table.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
-import json
+import dataclasses
 import sys
 from pathlib import Path
 
 import jax
 import numpy as np
-from jax.tree_util import Partial
 
-from jaxuav.baselines import random_action, reference_policy, rollout_episode, rollout_stats
-from jaxuav.config import ConfigError, from_dict, override
-from jaxuav.policy import PolicyLoadError, initial_actor_hidden, load_policy, make_act
-from jaxuav.train import make_env
+from jaxuav import rundir
+from jaxuav.baselines import random_policy, reference_policy
+from jaxuav.config import ConfigError, override
+from jaxuav.evaluation import rollout_episode, rollout_stats
+from jaxuav.policy import Policy, PolicyLoadError
+from jaxuav.registry import make_env
 
 SHAPE_KEYS = ("fc_size", "rnn_size", "rnn", "cell", "critic", "activation",
               "env.num_neighbours", "env.num_obstacles_observed", "env.patch_half",
               "env.num_rays")
 
 
-def learned_policy(act, actor_params, deterministic: bool):
-    """policy_fn(key, obs, carry, done) -> (action, carry) for rollout_stats."""
-    def policy(params, key, obs, hidden, done):
-        if deterministic:
-            return act(params, obs, hidden, done)
-        return act(params, obs, hidden, done, key)
-    return Partial(policy, actor_params)
+@dataclasses.dataclass
+class EvaluationReport:
+    """What `evaluate` measured; `to_dict()` is RUN_DIR/eval/metrics.json.
+
+    results: {policy name: {metric: {"mean", "ci95": [lo, hi]} or a number}} for policy_mean,
+    policy_stochastic, reference and random, all flown on the same scenarios.
+    """
+
+    run_dir: str
+    checkpoint: int
+    episodes: int
+    seed: int  # of the evaluation scenarios
+    seed_index: int
+    trained_seed: int
+    out: str
+    num_uavs: int
+    trained_num_uavs: int
+    overrides: list
+    results: dict
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
 
 
 def mean_ci(x: np.ndarray) -> dict:
@@ -46,10 +62,11 @@ def mean_ci(x: np.ndarray) -> dict:
 
 
 def summarise(stats: dict, num_uavs: int, dt: float) -> dict:
+    """Means and CIs over episodes of `rollout_stats` on a UAVEnv."""
     arrival = np.where(stats["arrival_step"] >= 0, stats["arrival_step"] * dt, np.nan)
     arrived_any = np.isfinite(arrival).any(-1)
     finite_sep = np.where(np.isfinite(stats["min_separation"]), stats["min_separation"], np.nan)
-    causes = stats["crash_causes"] / num_uavs
+    causes = {c: stats[f"crash_{c}"] / num_uavs for c in ("ground", "obstacle", "uav")}
     still = 1.0 - stats["arrivals"] - stats["crashes"]
     return {
         "return": mean_ci(stats["return"]),
@@ -59,9 +76,7 @@ def summarise(stats: dict, num_uavs: int, dt: float) -> dict:
         "success_rate": mean_ci(stats["arrivals"]),
         "team_success_rate": mean_ci(stats["success"]),
         "crash_rate": mean_ci(stats["crashes"]),
-        "crash_rate_ground": mean_ci(causes[:, 0]),
-        "crash_rate_obstacle": mean_ci(causes[:, 1]),
-        "crash_rate_uav": mean_ci(causes[:, 2]),
+        **{f"crash_rate_{c}": mean_ci(rate) for c, rate in causes.items()},
         "still_flying_rate": mean_ci(still),
         "coverage": mean_ci(stats["coverage"]),
         "episode_length": mean_ci(stats["length"]),
@@ -78,11 +93,12 @@ def summarise(stats: dict, num_uavs: int, dt: float) -> dict:
 def evaluate(run_dir: str | Path, episodes: int = 1000, step: int | None = None,
              num_uavs: int | None = None, overrides: list[str] = (), seed: int = 1000,
              pictures: bool = True, seed_index: int = 0, out: str | Path | None = None
-             ) -> dict:
+             ) -> EvaluationReport:
     """Evaluate trained seed `seed_index` of the run and write `out`, by default RUN_DIR/eval/
-    (for index 0) or RUN_DIR/eval_seed<index>/; returns the metrics dict."""
+    (for index 0) or RUN_DIR/eval_seed<index>/."""
     run_dir = Path(run_dir)
-    config, actor_params, step = load_policy(run_dir, step, seed_index)
+    policy = Policy.load(run_dir, seed_index, step)
+    config = policy.config
     changed = list(overrides) + ([f"env.num_uavs={num_uavs}"] if num_uavs else [])
     refused = [o.split("=")[0] for o in changed if o.split("=")[0] in SHAPE_KEYS]
     if refused:
@@ -93,14 +109,13 @@ def evaluate(run_dir: str | Path, episodes: int = 1000, step: int | None = None,
     env = make_env(config)
     params = config.env_params()
     n = config.env.num_uavs
-    act_mean, act_sample = make_act(config, True), make_act(config, False)
-    hidden = initial_actor_hidden(config, n)
+    hidden = policy.init_hidden(n)
     key = jax.random.key(seed)
     policies = {
-        "policy_mean": (learned_policy(act_mean, actor_params, True), hidden),
-        "policy_stochastic": (learned_policy(act_sample, actor_params, False), hidden),
+        "policy_mean": (policy.rollout_fn(deterministic=True), hidden),
+        "policy_stochastic": (policy.rollout_fn(deterministic=False), hidden),
         "reference": (reference_policy(env, params), None),
-        "random": (Partial(random_action), None),
+        "random": (random_policy(env.action_size), None),
     }
     results, returns = {}, {}
     for name, (fn, carry) in policies.items():
@@ -114,16 +129,15 @@ def evaluate(run_dir: str | Path, episodes: int = 1000, step: int | None = None,
         results[name]["return_minus_reference"] = mean_ci(returns[name] - returns["reference"])
     out = Path(out) if out is not None else eval_dir(run_dir, seed_index)
     out.mkdir(parents=True, exist_ok=True)
-    metrics = {"run_dir": str(run_dir), "checkpoint": step, "episodes": episodes, "seed": seed,
-               "seed_index": seed_index, "trained_seed": config.seed + seed_index,
-               "out": str(out),
-               "num_uavs": n, "trained_num_uavs": from_dict(
-                   json.loads((run_dir / "config.json").read_text())).env.num_uavs,
-               "overrides": changed, "results": results}
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    report = EvaluationReport(
+        run_dir=str(run_dir), checkpoint=policy.step, episodes=episodes, seed=seed,
+        seed_index=seed_index, trained_seed=config.seed + seed_index, out=str(out),
+        num_uavs=n, trained_num_uavs=policy.config.env.num_uavs, overrides=changed,
+        results=results)
+    rundir.write_json(out / "metrics.json", report.to_dict())
     if pictures:
         _pictures(env, params, policies["policy_mean"], out, seed)
-    return metrics
+    return report
 
 
 def eval_dir(run_dir: Path, seed_index: int) -> Path:
@@ -131,10 +145,14 @@ def eval_dir(run_dir: Path, seed_index: int) -> Path:
 
 
 def _pictures(env, params, policy, out: Path, seed: int, count: int = 3) -> None:
+    """trajectories*.png, episode_0.gif, waypoints/episode_*.csv and replay.html (all
+    `count` episodes in one interactive 3D page)."""
     from jaxuav.plotting import animate_episode, plot_episode
+    from jaxuav.replay import write_replay_html
 
     fn, carry = policy
     (out / "waypoints").mkdir(exist_ok=True)
+    episodes = []
     for k in range(count):
         traj, state = rollout_episode(env, fn, jax.random.key(seed + k), params,
                                       init_carry=carry)
@@ -146,6 +164,9 @@ def _pictures(env, params, policy, out: Path, seed: int, count: int = 3) -> None
         write_waypoints(traj, params, out / "waypoints" / f"episode_{k}.csv")
         if k == 0:
             animate_episode(traj, state, params, out / "episode_0.gif")
+        episodes.append((traj, state, f"episode {k}"))
+    write_replay_html(episodes, params, out / "replay.html",
+                      title="learned policy (mean action)")
 
 
 def write_waypoints(traj: dict, params, path: Path) -> None:
@@ -164,10 +185,10 @@ def write_waypoints(traj: dict, params, path: Path) -> None:
                             *(f"{v:.3f}" for v in vel[t, i]), status])
 
 
-def format_table(metrics: dict) -> str:
+def format_table(report: EvaluationReport) -> str:
     rows = [f"{'policy':<18} {'at target':>10} {'team':>6} {'crashed':>8} {'coverage':>9} "
             f"{'return':>16} {'vs reference':>16} {'length':>7}"]
-    for name, r in metrics["results"].items():
+    for name, r in report.results.items():
         ret = r["return"]
         half = (ret["ci95"][1] - ret["ci95"][0]) / 2
         diff = r["return_minus_reference"]
@@ -196,17 +217,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("overrides", nargs="*", help="env.key=value changes, recorded in metrics")
     args = ap.parse_intermixed_args(argv)
     try:
-        metrics = evaluate(args.run_dir, args.episodes, args.checkpoint, args.num_uavs,
+        report = evaluate(args.run_dir, args.episodes, args.checkpoint, args.num_uavs,
                            args.overrides, args.seed, not args.no_pictures, args.seed_index,
                            args.out)
     except (PolicyLoadError, ConfigError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    print(f"{metrics['episodes']} episodes, {metrics['num_uavs']} UAVs (trained with "
-          f"{metrics['trained_num_uavs']}), checkpoint {metrics['checkpoint']}, trained seed "
-          f"{metrics['trained_seed']}")
-    print(format_table(metrics))
-    print(f"wrote {metrics['out']}")
+    print(f"{report.episodes} episodes, {report.num_uavs} UAVs (trained with "
+          f"{report.trained_num_uavs}), checkpoint {report.checkpoint}, trained seed "
+          f"{report.trained_seed}")
+    print(format_table(report))
+    print(f"wrote {report.out}")
     return 0
 
 

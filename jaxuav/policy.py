@@ -1,37 +1,119 @@
-"""Trained policies outside the trainer: load a run's actor and act with it.
+"""A trained policy outside the trainer: one object to load, act with and roll out.
 
-    config, params = load_policy("runs/my-run")          # latest checkpoint, seed 0
-    act = make_act(config, deterministic=True)
-    hidden = initial_actor_hidden(config, num_uavs)       # per UAV
-    action, hidden = act(params, obs, hidden, starts)     # obs (N, O), starts (N,) bool
+    policy = Policy.load("runs/my-run")                # latest readable checkpoint, seed 0
+    hidden = policy.init_hidden(num_uavs)
+    action, hidden = policy.act(obs, hidden, starts)    # obs (N, O), starts (N,) bool
+    stats = policy.rollout(env, params, key, episodes=100)
 
-`act` is a pure jitted function of plain arrays: it needs nothing from the trainer at run
-time, so it can drive an autopilot loop from plain Python.
+`act` runs one jitted function of plain arrays: it needs nothing from the trainer at run time,
+so it can drive an autopilot loop from plain Python. Every evaluation path (`evaluate`, the
+notebook, the latency benchmark) flies policies through this object.
 """
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import Callable
 
 import jax
 import jax.numpy as jnp
+from jax.tree_util import Partial
 
 from jaxuav import checkpoint
 from jaxuav.config import Config, from_dict
+from jaxuav.evaluation import rollout_episode, rollout_stats
 from jaxuav.mappo.agent import make_agent
 from jaxuav.networks import initial_hidden
+from jaxuav.registry import make_env
 
 
 class PolicyLoadError(RuntimeError):
     """The run directory or its checkpoint cannot give a policy; the message says why."""
 
 
+class Policy:
+    """The actor of one trained seed: its config, parameters and where they came from."""
+
+    def __init__(self, config: Config, params: dict, action_size: int, step: int | None = None,
+                 run_dir: Path | None = None, seed_index: int = 0):
+        self.config, self.params, self.action_size = config, params, action_size
+        self.step, self.run_dir, self.seed_index = step, run_dir, seed_index
+        self._arch = _Architecture.of(config, action_size)
+
+    @classmethod
+    def load(cls, run_dir: str | Path, seed_index: int = 0, step: int | None = None
+             ) -> "Policy":
+        """Seed `seed_index` of a run, from checkpoint `step` (default: the latest readable
+        one, with a warning for each damaged one above it)."""
+        config, params, step = load_policy(run_dir, step, seed_index)
+        return cls(config, params, make_env(config).action_size, step, Path(run_dir),
+                   seed_index)
+
+    def init_hidden(self, num_agents: int) -> tuple:
+        """The actor's hidden state at an episode start, one row per agent."""
+        return initial_hidden(self._arch.cell, num_agents, self.config.rnn_size)
+
+    def act(self, obs: jax.Array, hidden: tuple, starts: jax.Array, key: jax.Array | None = None,
+            deterministic: bool = True) -> tuple[jax.Array, tuple]:
+        """obs (N, O), starts (N,) bool (their hidden state is reset first) -> (action
+        (N, A) in [-1, 1], new hidden). deterministic: the Gaussian's mean; else pass a key."""
+        if not deterministic and key is None:
+            raise ValueError("Policy.act: deterministic=False samples, so it needs a key")
+        fn = _step_function(self._arch, deterministic)
+        return fn(self.params, key if key is not None else jax.random.key(0), obs, hidden,
+                  starts)
+
+    def rollout_fn(self, deterministic: bool = True) -> Partial:
+        """policy_fn(key, obs, hidden, done) -> (action, hidden) for `rollout_stats`; the
+        parameters are traced, so new weights of the same networks do not recompile."""
+        return Partial(_step_function(self._arch, deterministic), self.params)
+
+    def rollout(self, env, params, key: jax.Array, episodes: int, deterministic: bool = True
+                ) -> dict:
+        """Per-episode statistics of `episodes` episodes (see `rollout_stats`)."""
+        return rollout_stats(env, self.rollout_fn(deterministic), key, episodes, params,
+                             init_carry=self.init_hidden(env.num_agents))
+
+    def episode(self, env, params, key: jax.Array, deterministic: bool = True):
+        """One recorded episode (traj, final state) for pictures (see `rollout_episode`)."""
+        return rollout_episode(env, self.rollout_fn(deterministic), key, params,
+                               init_carry=self.init_hidden(env.num_agents))
+
+
+class _Architecture(tuple):
+    """What the actor's function depends on (hashable): one compiled act per architecture."""
+
+    @classmethod
+    def of(cls, config: Config, action_size: int) -> "_Architecture":
+        return cls((config.rnn, config.cell, config.fc_size, config.rnn_size, config.activation,
+                    config.init_log_std, action_size))
+
+    @property
+    def cell(self) -> str | None:
+        return self[1] if self[0] in ("both", "actor") else None
+
+
+@functools.lru_cache(maxsize=None)
+def _step_function(arch: _Architecture, deterministic: bool) -> Callable:
+    rnn, cell, fc_size, rnn_size, activation, init_log_std, action_size = arch
+    config = Config(rnn=rnn, cell=cell, fc_size=fc_size, rnn_size=rnn_size,
+                    activation=activation, init_log_std=init_log_std)
+    actor = make_agent(config, 1, action_size).actor
+
+    @jax.jit
+    def step(params, key, obs, hidden, starts):
+        dist, hidden = actor.apply(params, hidden, obs[None], starts[None])
+        action = dist.mode() if deterministic else dist.sample(seed=key)
+        return jnp.clip(action[0], -1.0, 1.0), hidden
+
+    return step
+
+
 def load_policy(run_dir: str | Path, step: int | None = None, seed_index: int = 0
                 ) -> tuple[Config, dict, int]:
     """(config saved with the run, actor parameters of one seed, checkpoint step)."""
-    from jaxuav.runner import seed_keys
-    from jaxuav.train import Trainer
+    from jaxuav.mappo.trainer import Trainer, seed_keys
 
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
@@ -83,26 +165,3 @@ def _readable(read, step: int) -> bool:
     except checkpoint.CheckpointError:
         return False
 
-
-def initial_actor_hidden(config: Config, num_uavs: int) -> tuple:
-    """The actor's hidden state at an episode start, one row per UAV."""
-    agent = make_agent(config)
-    return initial_hidden(agent.actor_cell, num_uavs, config.rnn_size)
-
-
-def make_act(config: Config, deterministic: bool = True) -> Callable:
-    """act(actor_params, obs (N, O), hidden, starts (N,) bool[, key]) -> (action (N, 3), hidden).
-
-    starts marks UAVs whose observation opens a new episode (their hidden state is reset).
-    deterministic=True takes the Gaussian's mean; otherwise pass a PRNG key to sample. Actions
-    are clipped to [-1, 1], as the env would.
-    """
-    actor = make_agent(config).actor
-
-    @jax.jit
-    def act(params, obs, hidden, starts, key=None):
-        dist, hidden = actor.apply(params, hidden, obs[None], starts[None])
-        action = dist.mode() if deterministic else dist.sample(seed=key)
-        return jnp.clip(action[0], -1.0, 1.0), hidden
-
-    return act

@@ -17,6 +17,7 @@ from typing import Iterable
 CONFIG = "config.json"
 METRICS = "metrics.jsonl"
 SUMMARY = "summary.json"
+TENSORBOARD = "tensorboard"
 
 
 def write_atomic(path: Path, text: str) -> None:
@@ -74,3 +75,33 @@ class MetricsLog:
             self._file.close()
         except OSError:  # the failed write was already reported; closing must not mask it
             pass
+
+
+class TensorBoardLog:
+    """The same rows as TensorBoard scalars (optional extra: tensorboardX), one run per seed
+    under RUN_DIR/tensorboard/seed<S>/, tag = metric name, step = update. On resume, events
+    past the resumed update are purged, so curves neither repeat nor fork."""
+
+    def __init__(self, run_dir: Path, seeds: list[int], resumed_at: int):
+        try:
+            from tensorboardX import SummaryWriter
+        except ImportError as err:
+            raise ImportError("tensorboard=true needs the optional extra: "
+                              "pip install 'jaxuav[tensorboard]'") from err
+        root = Path(run_dir) / TENSORBOARD
+        self._writers = {s: SummaryWriter(str(root / f"seed{s}"), purge_step=resumed_at + 1)
+                         for s in seeds}
+
+    def append(self, rows: Iterable[dict]) -> None:
+        for row in rows:
+            writer = self._writers[row["seed"]]
+            for k, v in row.items():
+                if k not in ("update", "seed"):
+                    writer.add_scalar(k, v, global_step=row["update"])
+        for writer in self._writers.values():
+            writer.flush()
+
+    def close(self) -> None:
+        for writer in self._writers.values():
+            writer.close()
+

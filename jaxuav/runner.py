@@ -16,6 +16,7 @@ update appears exactly once. At most one checkpoint interval of updates is recom
 
 from __future__ import annotations
 
+import importlib.util
 import math
 import signal
 import sys
@@ -30,14 +31,9 @@ from jax.experimental import checkify
 
 from jaxuav import checkpoint, rundir
 from jaxuav.config import Config, ConfigError, from_dict, load
-from jaxuav.train import RunnerState, Trainer
+from jaxuav.mappo.trainer import RunnerState, Trainer, seed_keys
 
 LOSS_KEYS = ("actor_loss", "value_loss", "entropy", "approx_kl", "grad_norm")
-
-
-def seed_keys(config: Config) -> jax.Array:
-    """One key per seed; seed s is the same run whether trained alone or with others."""
-    return jnp.stack([jax.random.key(config.seed + i) for i in range(config.num_seeds)])
 
 
 def seed_mode(config: Config) -> str:
@@ -208,14 +204,18 @@ class TrainingRun:
     def __init__(self, config: Config, run_dir: Path):
         self.config, self.run_dir = config, run_dir
         self.trainer = Trainer(config)
-        problems = self.trainer.raw_env.check_params(self.trainer.env_params)
+        problems = [f"env: {p}" for p in
+                    self.trainer.raw_env.check_params(self.trainer.env_params)]
+        if config.tensorboard and importlib.util.find_spec("tensorboardX") is None:
+            problems.append("tensorboard: true needs tensorboardX; "
+                            "pip install 'jaxuav[tensorboard]'")
         if problems:
-            raise ConfigError([f"env: {p}" for p in problems])
+            raise ConfigError(problems)
         self.config_dict = config.to_dict()
         self.metrics_path = run_dir / rundir.METRICS
         self.mode = seed_mode(config)
         self.mgr = None
-        self.log = None
+        self.log = self.tensorboard = None
         self.done_updates = self.last_saved = 0
         self.elapsed = self.compile_s = 0.0
 
@@ -246,10 +246,14 @@ class TrainingRun:
         self.last_saved = self.done_updates
         rundir.trim_metrics(self.metrics_path, self.done_updates)
         self.log = rundir.MetricsLog(self.metrics_path)
+        if self.config.tensorboard:
+            seeds = [self.config.seed + i for i in range(self.config.num_seeds)]
+            self.tensorboard = rundir.TensorBoardLog(run_dir, seeds, self.done_updates)
 
     def close(self) -> None:
-        if self.log is not None:
-            self.log.close()
+        for log in (self.log, self.tensorboard):
+            if log is not None:
+                log.close()
         if self.mgr is not None:
             try:
                 self.mgr.close()
@@ -334,6 +338,8 @@ class TrainingRun:
         rows = _rows(metrics, self.done_updates, self.config, steps_per_s, elapsed)
         try:
             self.log.append(rows)
+            if self.tensorboard is not None:
+                self.tensorboard.append(rows)
         except OSError as err:
             raise WriteError(f"could not append updates {self.done_updates + 1}-"
                              f"{self.done_updates + n} to {self.metrics_path}: {err}") from err

@@ -3,7 +3,8 @@
 import jax
 from PIL import Image
 
-from jaxuav.baselines import reference_policy, rollout_episode
+from jaxuav.baselines import reference_policy
+from jaxuav.evaluation import rollout_episode
 from jaxuav.env import UAVEnv
 from jaxuav.plotting import animate_episode
 

@@ -7,8 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxuav.baselines import (decode_obs, random_action, reference_action, reference_policy,
-                              rollout_stats)
+from jaxuav.baselines import decode_obs, random_action, reference_action, reference_policy
+from jaxuav.evaluation import rollout_stats
 from jaxuav.env import UAVEnv
 
 NUM_EPISODES = 64
@@ -49,7 +49,7 @@ def test_rollout_stats_are_consistent(env4, reference_stats, random_stats):
         assert np.all((s["length"] >= 1) & (s["length"] <= params.max_steps))
         assert np.all(s["arrivals"] + s["crashes"] <= 1.0 + 1e-6)
         np.testing.assert_array_equal(s["success"], s["arrivals"] == 1.0)
-        np.testing.assert_allclose(s["crash_causes"].sum(-1), s["crashes"] * env.num_uavs,
+        np.testing.assert_allclose((s["crash_ground"] + s["crash_obstacle"] + s["crash_uav"]), s["crashes"] * env.num_uavs,
                                    atol=1e-5)
         np.testing.assert_allclose(s["components"].sum(-1), s["return"], rtol=1e-4, atol=1e-4)
         assert np.all((s["coverage"] > 0) & (s["coverage"] <= 1))
@@ -70,7 +70,7 @@ def test_recurrent_form_gets_done_and_its_carry(env4, reference_stats):
 
     stats = rollout_stats(env, counting, jax.random.key(0), NUM_EPISODES, params,
                           init_carry=jnp.full(env.num_uavs, -10))
-    assert stats["crash_causes"][:, 0].sum() == reference_stats["crash_causes"][:, 0].sum() == 0
+    assert stats["crash_ground"].sum() == reference_stats["crash_ground"].sum() == 0
     assert abs(stats["arrivals"].mean() - reference_stats["arrivals"].mean()) < 0.05
 
 

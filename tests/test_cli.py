@@ -2,6 +2,9 @@
 this process; real subprocesses of it are exercised by the resume and crash tests)."""
 
 import json
+import struct
+
+import pytest
 
 from conftest import CONFIGS
 
@@ -36,3 +39,32 @@ def test_bad_override_fails_fast_with_the_key(tmp_path, cli):
     assert "num_envs: must be >= 1" in proc.stderr
     assert "env.sensing_radius: must be a finite number, got inf" in proc.stderr
     assert not (tmp_path / "x").exists()  # nothing written, nothing compiled
+
+
+def read_scalars(event_file) -> dict[str, list[tuple[int, float]]]:
+    """{tag: [(step, value)]} from a TensorBoard event file (TFRecord: length, crc, event,
+    crc), read with the writer's own protobuf classes."""
+    from tensorboardX.proto import event_pb2
+
+    out, data, at = {}, event_file.read_bytes(), 0
+    while at < len(data):
+        (length,) = struct.unpack("<Q", data[at:at + 8])
+        event = event_pb2.Event.FromString(data[at + 12:at + 12 + length])
+        at += 12 + length + 4
+        for v in event.summary.value:
+            out.setdefault(v.tag, []).append((event.step, v.simple_value))
+    return out
+
+
+def test_tensorboard_scalars_mirror_the_metrics(tmp_path, cli):
+    pytest.importorskip("tensorboardX")
+    out = tmp_path / "run"
+    proc = cli("train", "--config", "smoke", "--out", out, "--no-progress", "tensorboard=true")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    (event_file,) = (out / "tensorboard" / "seed0").glob("events.out.tfevents.*")
+    scalars = read_scalars(event_file)
+    assert [step for step, _ in scalars["return"]] == [r["update"] for r in rows]
+    assert [v for _, v in scalars["return"]] == pytest.approx([r["return"] for r in rows])
+    assert {"actor_loss", "success_rate", "r_time"} <= set(scalars)
+

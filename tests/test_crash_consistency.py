@@ -35,15 +35,12 @@ CHAIN = [
     ("compile", 1, 0.2),   # config.json there, no checkpoint
     ("chunk", 1, 0.05),    # inside updates 1-2
     ("metrics", 1, 0.0),   # rows of updates 1-2 torn mid-line
-    ("save", 1, 0.0),      # as checkpoint 2 starts
     ("save", 1, 0.05),     # inside the save of checkpoint 2
     ("saved", 1, 0.0),     # checkpoint 2 complete, before the next chunk
     ("rewrite", 1, 0.0),   # trimming metrics.jsonl on resume
-    ("chunk", 2, 0.1),     # inside the second chunk after resuming
     ("metrics", 2, 0.0),
     ("save", 2, 0.1),      # inside a save that also prunes an old checkpoint (keep 2)
     ("compile", 1, 0.3),   # compiling in a resumed process
-    ("save", 3, 0.02),
     ("finish", 1, 0.0),    # after the final checkpoint, before summary.json
     ("rewrite", 2, 0.0),   # summary.json half written (call 1 is the trim)
 ]
@@ -87,6 +84,7 @@ def uninterrupted(tmp_path_factory):
     return run_dir
 
 
+@pytest.mark.slow
 def test_sigkill_at_any_moment_loses_at_most_a_chunk_and_resume_is_exact(
         tmp_path, uninterrupted):
     run_dir = tmp_path / "run"

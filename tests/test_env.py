@@ -15,6 +15,7 @@ parameters are changed as data, which must not recompile.
 from __future__ import annotations
 
 import collections
+import re
 from types import SimpleNamespace
 
 import jax
@@ -26,6 +27,7 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from jaxuav.env import AutoResetWrapper, UAVEnv
+from jaxuav.env.obs_layout import NeighbourSlot, ObsBlocks, ObsLayout, ObstacleSlot
 
 N = 4  # UAVs in the main test env
 T_ROLL, B_ROLL = 400, 16  # long rollouts: steps x envs
@@ -33,6 +35,11 @@ TOL = 1e-4  # m or m/s: slack for float32 in geometric invariants
 
 
 # ------------------------------------------------------------------------------------ helpers
+def crash_causes(stats) -> np.ndarray:
+    """(..., 3) crashes by cause (ground, obstacle, UAV) from episode statistics."""
+    return np.stack([np.asarray(stats[f"crash_{c}"]) for c in ("ground", "obstacle", "uav")], -1)
+
+
 def np_tree(tree):
     return jax.tree.map(np.asarray, tree)
 
@@ -61,17 +68,6 @@ def counted_jit(fn, counts, name):
         return fn(*args)
 
     return jax.jit(traced)
-
-
-def obs_layout(env):
-    """Offsets of the observation blocks, from the UAVEnv docstring."""
-    k, l_ = env.num_neighbours, env.num_obstacles_observed
-    neigh = 14
-    obst = neigh + 7 * k
-    patch = obst + 6 * l_
-    rays = patch + (2 * env.patch_half + 1) ** 2
-    return SimpleNamespace(neigh=neigh, obst=obst, patch=patch, end=rays, rays=rays,
-                           total=rays + env.num_rays)
 
 
 def footprint_cells(positions, params, grid):
@@ -404,24 +400,24 @@ def _es(ro):
     return ro["state"].env_state
 
 
-def test_rollout_positions_inside_arena(rollout):
+def test_rollout_positions_inside_arena(rollout, env):
     p = rollout["params"]
     upper = np.array([p.arena_size, p.arena_size, p.ceiling])
     for name, pos in [("s0", rollout["s0"].env_state.pos), ("state", _es(rollout).pos)]:
         assert np.all(pos >= -TOL), f"{name}: position below 0 (min {pos.min(axis=(0, 1, 2))})"
         assert np.all(pos <= upper + TOL), f"{name}: position above the box"
     # The final observation of a finished episode (before the reset) is inside the box too.
-    own = rollout["info"]["final_obs"][..., 0:3]
+    own = env.obs_layout.decode(rollout["info"]["final_obs"]).position
     assert np.all(np.abs(own) <= 1.0 + 1e-5)
 
 
-def test_rollout_speed_limits(rollout):
+def test_rollout_speed_limits(rollout, env):
     p = rollout["params"]
     vel = _es(rollout).vel
     hspeed = np.linalg.norm(vel[..., :2], axis=-1)
     assert hspeed.max() <= p.max_speed_h + TOL
     assert np.abs(vel[..., 2]).max() <= p.max_speed_v + TOL
-    final_vel = rollout["info"]["final_obs"][..., 3:6]  # v / speed limit, before any reset
+    final_vel = env.obs_layout.decode(rollout["info"]["final_obs"]).velocity  # before any reset
     assert np.all(np.abs(final_vel) <= 1.0 + 1e-5)
 
 
@@ -429,14 +425,17 @@ def test_rollout_everything_finite(rollout):
     """obs, state, reward, done and every info entry are finite; min_separation may be +inf
     (fewer than two UAVs flying), but never NaN or negative."""
     state = rollout["state"]
-    groups = {"obs": rollout["obs"], "env_state": state.env_state, "reward": rollout["reward"],
-              "stats": state.stats.replace(min_separation=np.zeros(()))}
+    stats_metrics = dict(state.stats.metrics)
     info = dict(rollout["info"])
+    step_metrics = dict(info.pop("metrics"))
     episode = dict(info.pop("episode"))
     min_seps = {"info.min_separation": info.pop("min_separation"),
+                "info.metrics.min_separation": step_metrics.pop("min_separation"),
                 "episode.min_separation": episode.pop("min_separation"),
-                "stats.min_separation": state.stats.min_separation}
-    groups.update(info=info, episode=episode)
+                "stats.min_separation": stats_metrics.pop("min_separation")}
+    groups = {"obs": rollout["obs"], "env_state": state.env_state, "reward": rollout["reward"],
+              "stats": state.stats.replace(metrics=stats_metrics)}
+    groups.update(info=info, step_metrics=step_metrics, episode=episode)
     for group, tree in groups.items():
         for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
             leaf = np.asarray(leaf)
@@ -473,7 +472,7 @@ def test_rollout_arrived_and_crashed_are_absorbing(rollout):
     assert exclusive.max() <= 1, "a crash is attributed to more than one cause"
 
 
-def test_rollout_stopped_uavs_stay_put(rollout):
+def test_rollout_stopped_uavs_stay_put(rollout, env):
     """Arrived and crashed UAVs keep their position and have zero velocity until the reset,
     whatever actions they are sent."""
     prev, cur = rollout["prev"].env_state, _es(rollout)
@@ -485,7 +484,7 @@ def test_rollout_stopped_uavs_stay_put(rollout):
     p = rollout["params"]
     end = (prev.arrived | prev.crashed) & rollout["info"]["episode_done"][..., None]
     scale = np.array([p.arena_size / 2, p.arena_size / 2, p.ceiling / 2])
-    np.testing.assert_allclose(rollout["info"]["final_obs"][..., 0:3][end],
+    np.testing.assert_allclose(env.obs_layout.decode(rollout["info"]["final_obs"]).position[end],
                                prev.pos[end] / scale - 1.0, atol=1e-5)
 
 
@@ -502,7 +501,7 @@ def test_rollout_done_flags_consistent(rollout):
     np.testing.assert_array_equal(_es(rollout).t, np.where(info["episode_done"], 0, prev.t + 1))
 
 
-def test_rollout_truncation_exactly_at_max_steps(rollout):
+def test_rollout_truncation_exactly_at_max_steps(rollout, env):
     p, info = rollout["params"], rollout["info"]
     t = _es(rollout).t
     assert t.max() <= p.max_steps - 1 and t.min() >= 0
@@ -512,7 +511,8 @@ def test_rollout_truncation_exactly_at_max_steps(rollout):
     assert np.all(length[done] <= p.max_steps)
     np.testing.assert_array_equal(length[done], rollout["prev"].env_state.t[done] + 1)
     # The time-left entry of the final observation of a truncated episode is exactly 0.
-    np.testing.assert_allclose(info["final_obs"][..., 13][info["truncated"]], 0.0, atol=1e-6)
+    time_left = env.obs_layout.decode(info["final_obs"]).time_left
+    np.testing.assert_allclose(time_left[info["truncated"]], 0.0, atol=1e-6)
 
 
 def test_rollout_episode_ends_happen(random_rollout, windy_short_rollout, adversarial_rollout):
@@ -527,7 +527,7 @@ def test_rollout_episode_ends_happen(random_rollout, windy_short_rollout, advers
 
 
 def test_rollout_observations_bounded_and_consistent(rollout, env):
-    lay = obs_layout(env)
+    lay = env.obs_layout
     for name in ("obs", "obs_of_state"):
         o = rollout[name]
         assert o.shape == (T_ROLL, B_ROLL, N, env.obs_size)
@@ -539,22 +539,21 @@ def test_rollout_observations_bounded_and_consistent(rollout, env):
     cont = ~rollout["info"]["episode_done"]
     np.testing.assert_array_equal(final[cont], obs[cont])
     for o in (obs, final):
+        b = lay.decode(o)
+        nb, ob = lay.neighbour_fields(b.neighbours), lay.obstacle_fields(b.obstacles)
         assert np.abs(o).max() <= 3.0
-        assert np.all(np.abs(o[..., 0:6]) <= 1.0 + 1e-5)  # own position, velocity
-        unit = o[..., 9:12]
-        np.testing.assert_allclose(np.linalg.norm(unit, axis=-1)[o[..., 12] > 1e-3], 1.0,
-                                   atol=1e-4)
-        assert np.all((o[..., 13] >= 0.0) & (o[..., 13] <= 1.0))
-        masks = np.concatenate([o[..., lay.neigh + 6:lay.obst:7],
-                                o[..., lay.obst + 5:lay.patch:6], o[..., lay.patch:lay.end]],
-                               -1)
+        assert np.all(np.abs(b.position) <= 1.0 + 1e-5)
+        assert np.all(np.abs(b.velocity) <= 1.0 + 1e-5)
+        np.testing.assert_allclose(
+            np.linalg.norm(b.target_direction, axis=-1)[b.target_distance > 1e-3], 1.0, atol=1e-4)
+        assert np.all((b.time_left >= 0.0) & (b.time_left <= 1.0))
+        masks = np.concatenate([nb.visible, ob.visible, b.patch], -1)
         assert np.all((masks == 0.0) | (masks == 1.0))
-        assert lay.total == o.shape[-1]
-        assert np.all((o[..., lay.rays:] >= 0.0) & (o[..., lay.rays:] <= 1.0))
-        n_rel = o[..., lay.neigh:lay.obst].reshape(o.shape[:-1] + (env.num_neighbours, 7))
-        vis = n_rel[..., 6] == 1.0
-        assert np.all(np.linalg.norm(n_rel[..., 0:3], axis=-1)[vis] < 1.0 + 1e-5)
-        assert np.all(n_rel[~vis] == 0.0)  # empty slots are all zero
+        assert np.all((b.rays >= 0.0) & (b.rays <= 1.0))
+        vis = nb.visible == 1.0
+        assert np.all(np.linalg.norm(nb.rel_pos, axis=-1)[vis] < 1.0 + 1e-5)
+        assert np.all(b.neighbours[~vis] == 0.0)  # empty slots are all zero
+        assert np.all(b.obstacles[ob.visible == 0.0] == 0.0)
 
 
 def test_rollout_reward_is_team_weighted_sum(rollout):
@@ -589,7 +588,7 @@ def test_rollout_episode_statistics_match_manual_accumulation(rollout):
         stats = rollout["state"].stats
         np.testing.assert_allclose(ep["return"][t], ret, rtol=1e-4, atol=1e-4)
         np.testing.assert_array_equal(ep["length"][t], length)
-        np.testing.assert_array_equal(ep["crash_causes"][t], causes)
+        np.testing.assert_array_equal(crash_causes(ep)[t], causes)
         np.testing.assert_allclose(ep["components"][t], comps, rtol=1e-4, atol=1e-4)
         np.testing.assert_allclose(ep["min_separation"][t], min_sep, rtol=1e-6)
         if d.any():
@@ -710,13 +709,13 @@ def test_obstacle_slots_rank_tall_obstacles_before_ones_flown_over(J, scene, par
     obstacles = {0: [60, 40, 8, 10], 1: [40, 80, 5, 60]}
     s = scene(pos={0: [60, 40, 30]}, obstacles=obstacles)
     obs = np.asarray(env.observe(s, params))
-    lay = obs_layout(env)
-    first, second = obs[0, lay.obst:lay.obst + 6], obs[0, lay.obst + 6:lay.obst + 12]
+    lay = env.obs_layout
+    slots = lay.obstacle_fields(lay.decode(obs[0]).obstacles)
     radius = float(params.sensing_radius)
-    assert first[5] == 1 and second[5] == 1  # both visible
-    assert first[4] * radius == pytest.approx(5.0, abs=1e-4)  # the tall one (radius 5) first
-    assert second[4] * radius == pytest.approx(8.0, abs=1e-4)  # the low one after it
-    assert second[2] < first[2]  # although it is nearer (negative: the UAV is over it)
+    np.testing.assert_array_equal(slots.visible[:2], [1, 1])  # both visible
+    assert slots.radius[0] * radius == pytest.approx(5.0, abs=1e-4)  # the tall one (r 5) first
+    assert slots.radius[1] * radius == pytest.approx(8.0, abs=1e-4)  # the low one after it
+    assert slots.surface[1] < slots.surface[0]  # although nearer (negative: the UAV is over it)
 
 
 def test_ground_crash(J, scene, params):
@@ -770,8 +769,7 @@ def test_stopped_uav_leaves_play(J, scene, params, status, env):
     out = do_step(J, s, params)
     assert not out.info["crashed"][1:].any()
     np.testing.assert_allclose(out.info["reward_components"][0, 1], 0.0, atol=1e-7)
-    lay = obs_layout(env)
-    assert np.all(out.obs[1, lay.neigh:lay.obst] == 0.0)
+    assert np.all(env.obs_layout.decode(out.obs[1]).neighbours == 0.0)
     # Coverage: the stopped UAV hovers 30 m over uncovered ground; the others sit 1 m above cell
     # corners, so their footprints (1 m) contain no cell centre. Nothing gets covered.
     s = scene(pos={0: [105, 105, 30], 1: [20, 20, 1], 2: [60, 20, 1], 3: [20, 60, 1]},
@@ -1067,10 +1065,11 @@ def test_reset_observation_and_base_coverage(reset_batch):
     env, p, s, obs = reset_batch.env, reset_batch.p, reset_batch.s, reset_batch.obs
     assert obs.shape == (len(s.t), env.num_uavs, env.obs_size) and obs.dtype == np.float32
     assert np.all(np.isfinite(obs))
+    b = env.obs_layout.decode(obs)
     scale = np.array([p.arena_size / 2, p.arena_size / 2, p.ceiling / 2])
-    np.testing.assert_allclose(obs[..., 0:3], s.pos / scale - 1.0, atol=1e-5)
-    assert np.all(obs[..., 3:6] == 0.0)
-    np.testing.assert_allclose(obs[..., 13], 1.0)
+    np.testing.assert_allclose(b.position, s.pos / scale - 1.0, atol=1e-5)
+    assert np.all(b.velocity == 0.0)
+    np.testing.assert_allclose(b.time_left, 1.0)
     # The ground under the base is already covered at reset (and so is never paid for).
     cell = p.arena_size / env.grid_size
     ij = np.floor(s.pos[..., :2] / cell).astype(int)
@@ -1152,32 +1151,98 @@ def test_global_state_contains_all_observations_and_agent_id(sized):
         assert len({tuple(r) for r in gs}) == n
 
 
-def test_observation_own_features_layout(J, scene, params):
+LAYOUT_SHAPES = [(3, 3, 2, 16), (0, 0, 0, 0), (0, 3, 1, 5), (5, 0, 0, 0), (2, 8, 3, 0)]
+
+
+@pytest.mark.parametrize("shape", LAYOUT_SHAPES)
+def test_obs_layout_slices_tile_the_observation(shape):
+    """The blocks' slices are in ObsBlocks order and tile [0, size) with no gap or overlap."""
+    lay = ObsLayout(*shape)
+    slices = lay.slices()
+    assert list(slices) == list(ObsBlocks._fields)
+    stop = 0
+    for (name, sl), block_shape in zip(slices.items(), lay.shapes):
+        assert sl.start == stop and sl.step is None, name
+        assert sl.stop - sl.start == int(np.prod(block_shape)), name
+        stop = sl.stop
+    assert stop == lay.size
+    k, l_, half, r = shape
+    env = UAVEnv(num_neighbours=k, num_obstacles_observed=l_, patch_half=half, num_rays=r)
+    assert env.obs_layout == lay and hash(env.obs_layout) == hash(lay)
+    assert env.obs_size == lay.size
+    assert ObsLayout.from_size(lay.size, k, l_, r) == lay  # the patch is what is left over
+    with pytest.raises(ValueError):
+        ObsLayout.from_size(lay.size + 1, k, l_, r)
+
+
+@pytest.mark.parametrize("shape", LAYOUT_SHAPES)
+def test_obs_layout_decode_inverts_encode(shape):
+    lay = ObsLayout(*shape)
+    rng = np.random.default_rng(0)
+    lead = (2, 3)
+    blocks = ObsBlocks(*(rng.normal(size=lead + s).astype(np.float32) for s in lay.shapes))
+    obs = np.asarray(lay.encode(blocks))
+    assert obs.shape == lead + (lay.size,) and obs.dtype == np.float32
+    back = lay.decode(obs)
+    assert_trees_close(back, blocks, what="decode(encode(blocks))")
+    for name, sl in lay.slices().items():  # decode reads each block from its slice
+        np.testing.assert_array_equal(getattr(back, name).reshape(lead + (-1,)), obs[..., sl])
+    for fields, decode in [(lay.neighbour_fields(blocks.neighbours), lay.neighbour_fields),
+                           (lay.obstacle_fields(blocks.obstacles), lay.obstacle_fields)]:
+        assert_trees_close(decode(np.asarray(ObsLayout.encode_slots(fields))), fields,
+                           what=type(fields).__name__)
+    with pytest.raises(ValueError):
+        lay.decode(obs[..., 1:])
+    with pytest.raises(ValueError):
+        lay.encode(blocks._replace(rays=np.zeros(lead + (lay.num_rays + 1,))))
+
+
+def test_docstring_observation_layout_matches_obs_layout():
+    """The sizes and own-state indices UAVEnv's docstring states are those of ObsLayout."""
+    doc = UAVEnv.__doc__
+    base, per_k, per_l, default = map(int, re.search(
+        r"obs_size = (\d+) \+ (\d+) K \+ (\d+) L \+ P\^2 \+ R \((\d+) by default\)",
+        doc).groups())
+    assert default == UAVEnv().obs_size
+    for k, l_, half, r in LAYOUT_SHAPES:
+        assert base + per_k * k + per_l * l_ + (2 * half + 1) ** 2 + r == ObsLayout(
+            k, l_, half, r).size
+    lay = UAVEnv().obs_layout
+    assert int(re.search(r"K neighbour slots, nearest first, each (\d+) numbers", doc)[1]) \
+        == lay.shapes.neighbours[1]
+    assert int(re.search(r"L obstacle slots, nearest surface first, each (\d+) numbers",
+                         doc)[1]) == lay.shapes.obstacles[1]
+    stated = [slice(int(a), int(b) if b else int(a) + 1)
+              for a, b in re.findall(r"^ +\[(\d+)(?::(\d+))?\] ", doc, re.MULTILINE)]
+    own = ObsBlocks._fields[:ObsBlocks._fields.index("neighbours")]
+    assert stated == [lay.slices()[name] for name in own]
+
+
+def test_observation_own_features_layout(J, scene, params, env):
     s = scene(pos={0: [50, 150, 45]}, vel={0: [6, -3, 2]}, target={0: [170, 100, 15]}, t=50)
-    obs = np.asarray(J.observe(s, params))
-    o = obs[0]
-    np.testing.assert_allclose(o[0:3], [50 / 100 - 1, 150 / 100 - 1, 45 / 30 - 1], atol=1e-6)
-    np.testing.assert_allclose(o[3:6], [6 / 12, -3 / 12, 2 / 4], atol=1e-6)
+    o = env.obs_layout.decode(np.asarray(J.observe(s, params))[0])
+    np.testing.assert_allclose(o.position, [50 / 100 - 1, 150 / 100 - 1, 45 / 30 - 1], atol=1e-6)
+    np.testing.assert_allclose(o.velocity, [6 / 12, -3 / 12, 2 / 4], atol=1e-6)
     vec = np.array([120.0, -50.0, -30.0])
-    np.testing.assert_allclose(o[6:9], vec / [100, 100, 30], atol=1e-6)
-    np.testing.assert_allclose(o[9:12], vec / np.linalg.norm(vec), atol=1e-6)
-    np.testing.assert_allclose(o[12], np.linalg.norm(vec) / 200, atol=1e-6)
-    np.testing.assert_allclose(o[13], 1 - 50 / 200, atol=1e-6)
+    np.testing.assert_allclose(o.target_vector, vec / [100, 100, 30], atol=1e-6)
+    np.testing.assert_allclose(o.target_direction, vec / np.linalg.norm(vec), atol=1e-6)
+    np.testing.assert_allclose(o.target_distance, np.linalg.norm(vec) / 200, atol=1e-6)
+    np.testing.assert_allclose(o.time_left, 1 - 50 / 200, atol=1e-6)
 
 
 def test_observation_coverage_patch_layout(J, scene, params, env):
-    lay = obs_layout(env)
+    lay = env.obs_layout
     pw = 2 * env.patch_half + 1
     covered = np.zeros((env.grid_size, env.grid_size), bool)
     covered[11, 10] = True  # UAV 0 sits in cell (10, 10): this is offset (+1, 0)
     s = scene(pos={0: [105, 105, 30], 1: [1, 1, 30]}, covered=covered)
     obs = np.asarray(J.observe(s, params))
-    patch = obs[0, lay.patch:lay.end].reshape(pw, pw)
+    patch = lay.decode(obs[0]).patch.reshape(pw, pw)
     expected = np.zeros((pw, pw))
     expected[env.patch_half + 1, env.patch_half] = 1.0
     np.testing.assert_array_equal(patch, expected)
     # In the corner cell (0, 0), cells outside the arena read as covered.
-    corner = obs[1, lay.patch:lay.end].reshape(pw, pw)
+    corner = lay.decode(obs[1]).patch.reshape(pw, pw)
     h = env.patch_half
     assert np.all(corner[:h, :] == 1.0) and np.all(corner[:, :h] == 1.0)
     assert np.all(corner[h:, h:] == 0.0)
@@ -1185,7 +1250,6 @@ def test_observation_coverage_patch_layout(J, scene, params, env):
 
 @pytest.mark.parametrize("status", ["flying", "arrived", "crashed"])
 def test_neighbour_visibility(J, scene, params, env, status):
-    lay = obs_layout(env)
     k = env.num_neighbours
     pos = {0: [100, 100, 20],
            1: [130, 100, 20],  # 30 m: visible
@@ -1194,28 +1258,34 @@ def test_neighbour_visibility(J, scene, params, env, status):
     vel = {0: [1, 0, 0], 1: [3, -2, 1]}
     kw = {} if status == "flying" else {status: {3: True}}
     obs = np.asarray(J.observe(scene(pos=pos, vel=vel, **kw), params))
-    slots = obs[:, lay.neigh:lay.obst].reshape(N, k, 7)
-    uav1 = np.concatenate([[30 / 50, 0, 0], np.array([2, -2, 1]) / 12, [1]])
-    uav3 = np.concatenate([[0, -20 / 50, 0], np.array([-1, 0, 0]) / 12, [1]])
+    slots = env.obs_layout.decode(obs).neighbours  # (N, K, 7)
+
+    def slot(rel_pos, rel_vel):
+        return ObsLayout.encode_slots(NeighbourSlot(
+            rel_pos=np.array(rel_pos) / 50, rel_vel=np.array(rel_vel) / 12, visible=np.array(1.0)))
+
+    uav1, uav3 = slot([30, 0, 0], [2, -2, 1]), slot([0, -20, 0], [-1, 0, 0])
     expected = [uav3, uav1] if status == "flying" else [uav1]  # nearest first
-    expected += [np.zeros(7)] * (k - len(expected))
+    expected += [np.zeros_like(uav1)] * (k - len(expected))
     np.testing.assert_allclose(slots[0], np.stack(expected), atol=1e-6)
     # UAV 2 sees nobody (all others beyond 50 m in 3D).
     assert np.all(slots[2] == 0.0)
     # UAV 1 sees UAV 3 (36 m away) only while it flies.
-    sees = np.any(np.all(np.abs(slots[1, :, :3] - np.array([-30, -20, 0]) / 50) < 1e-5, -1)
-                  & (slots[1, :, 6] == 1))
+    of_1 = ObsLayout.neighbour_fields(slots[1])
+    sees = np.any(np.all(np.abs(of_1.rel_pos - np.array([-30, -20, 0]) / 50) < 1e-5, -1)
+                  & (of_1.visible == 1))
     assert sees == (status == "flying")
 
 
 def test_obstacle_visibility(J, scene, params, env):
-    lay = obs_layout(env)
     obstacles = {0: [100, 140, 10, 40],  # surface 30 m away: visible
                  1: [170, 100, 10, 40]}  # surface 60 m away: not visible
     s = scene(pos={0: [100, 100, 30]}, obstacles=obstacles)
-    slots = np.asarray(J.observe(s, params))[0, lay.obst:lay.patch].reshape(-1, 6)
-    np.testing.assert_allclose(slots[0], [0, 30 / 50, 30 / 50, (40 - 30) / 60, 10 / 50, 1],
-                               atol=1e-5)
+    slots = env.obs_layout.decode(np.asarray(J.observe(s, params))[0]).obstacles  # (L, 6)
+    expected = ObsLayout.encode_slots(ObstacleSlot(
+        to_surface=np.array([0, 30 / 50]), surface=np.array(30 / 50),
+        above=np.array((40 - 30) / 60), radius=np.array(10 / 50), visible=np.array(1.0)))
+    np.testing.assert_allclose(slots[0], expected, atol=1e-5)
     assert np.all(slots[1:] == 0.0)
 
 
@@ -1255,7 +1325,7 @@ def test_wrapper_episode_end_returns_new_first_obs_and_final_obs(J, scene, param
     np.testing.assert_allclose(ep["return"], raw.reward[0], rtol=1e-6)
     assert ep["length"] == 1 and ep["crashes"] == 1.0 and ep["arrivals"] == 0.0
     assert not ep["success"]
-    np.testing.assert_array_equal(ep["crash_causes"], [N, 0, 0])
+    np.testing.assert_array_equal(crash_causes(ep), [N, 0, 0])
     # The returned state and observation start a new episode.
     new = np_tree(ws2.env_state)
     assert new.t == 0 and not new.arrived.any() and not new.crashed.any()
@@ -1267,7 +1337,7 @@ def test_wrapper_episode_end_returns_new_first_obs_and_final_obs(J, scene, param
     np.testing.assert_allclose(info["global_state"],
                                np.asarray(J.global_state(ws2.env_state, params)), atol=1e-6)
     assert float(ws2.stats.returns) == 0.0 and int(ws2.stats.length) == 0
-    np.testing.assert_array_equal(np.asarray(ws2.stats.crash_causes), 0)
+    np.testing.assert_array_equal(crash_causes(ws2.stats.metrics), 0)
 
 
 def test_wrapper_matches_raw_env_and_restarts_stats(J, params):

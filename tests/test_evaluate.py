@@ -14,9 +14,13 @@ from jaxuav import config as config_module
 from jaxuav import runner
 from jaxuav.config import load
 from jaxuav.evaluate import evaluate
-from jaxuav.policy import PolicyLoadError, initial_actor_hidden, load_policy, make_act
+from jaxuav.policy import Policy, PolicyLoadError, load_policy
 from jaxuav.mappo.agent import make_agent
-from jaxuav.train import make_env
+from jaxuav.registry import make_env
+
+
+# One episode count for every evaluation here: the compiled rollouts are then reused.
+EPISODES = 16
 
 
 @pytest.fixture(scope="module")
@@ -28,12 +32,13 @@ def run_dir(tmp_path_factory):
 
 def test_evaluate_writes_artefacts_with_consistent_metrics(run_dir, cli):
     # An env override after the options (here the default value, so results are unchanged).
-    proc = cli("evaluate", run_dir, "--episodes", "32", "env.wind_std=0.0")
+    proc = cli("evaluate", run_dir, "--episodes", str(EPISODES), "env.wind_std=0.0")
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "policy_mean" in proc.stdout and "reference" in proc.stdout
     out = run_dir / "eval"
     metrics = json.loads((out / "metrics.json").read_text())
     assert (out / "trajectories.png").stat().st_size > 10_000
+    assert "plotly" in (out / "replay.html").read_text()[:3_000_000]
     header = (out / "waypoints" / "episode_0.csv").read_text().splitlines()[0]
     assert header.startswith("t_s,uav,x_m,y_m,z_m,vx_mps")
     assert metrics["overrides"] == ["env.wind_std=0.0"]
@@ -48,7 +53,7 @@ def test_evaluate_writes_artefacts_with_consistent_metrics(run_dir, cli):
         for key in ("return", "success_rate", "coverage", "r_time", "r_safety", "r_coverage"):
             lo, hi = r[key]["ci95"]
             assert lo <= r[key]["mean"] <= hi
-        assert r["episodes"] == 32
+        assert r["episodes"] == EPISODES
         # Paired over the same scenarios: the mean difference is the difference of the means.
         ref = metrics["results"]["reference"]["return"]["mean"]
         assert r["return_minus_reference"]["mean"] == pytest.approx(r["return"]["mean"] - ref,
@@ -57,16 +62,16 @@ def test_evaluate_writes_artefacts_with_consistent_metrics(run_dir, cli):
 
 
 def test_evaluation_is_deterministic_for_a_seed(run_dir):
-    a = evaluate(run_dir, episodes=16, seed=5, pictures=False)["results"]
-    b = evaluate(run_dir, episodes=16, seed=5, pictures=False)["results"]
-    c = evaluate(run_dir, episodes=16, seed=6, pictures=False)["results"]
+    a = evaluate(run_dir, episodes=EPISODES, seed=5, pictures=False).results
+    b = evaluate(run_dir, episodes=EPISODES, seed=5, pictures=False).results
+    c = evaluate(run_dir, episodes=EPISODES, seed=6, pictures=False).results
     assert a == b
     assert a["random"]["return"] != c["random"]["return"]
 
 
 def test_evaluation_uses_the_runs_config_not_the_defaults(run_dir, monkeypatch):
     # Simulate a later release whose defaults differ: evaluation must not notice.
-    before = evaluate(run_dir, episodes=8, seed=3, pictures=False)
+    before = evaluate(run_dir, episodes=EPISODES, seed=3, pictures=False)
 
     @dataclasses.dataclass(frozen=True)
     class NewEnvDefaults(config_module.EnvConfig):
@@ -81,18 +86,18 @@ def test_evaluation_uses_the_runs_config_not_the_defaults(run_dir, monkeypatch):
     monkeypatch.setattr(config_module, "Config", NewDefaults)
     monkeypatch.setattr(config_module, "EnvConfig", NewEnvDefaults)
     assert config_module.load().env.num_uavs == 6  # the "new" defaults are in force
-    after = evaluate(run_dir, episodes=8, seed=3, pictures=False)
-    assert after["results"] == before["results"]
-    assert after["num_uavs"] == 2  # the smoke run's own
+    after = evaluate(run_dir, episodes=EPISODES, seed=3, pictures=False)
+    assert after.results == before.results
+    assert after.num_uavs == 2  # the smoke run's own
 
 
 def test_more_uavs_than_trained_and_shape_overrides_refused(run_dir, tmp_path):
     out = tmp_path / "four_uavs"
-    m = evaluate(run_dir, episodes=8, num_uavs=4, pictures=False, out=out)
-    assert m["num_uavs"] == 4 and m["trained_num_uavs"] == 2
+    m = evaluate(run_dir, episodes=EPISODES, num_uavs=4, pictures=False, out=out)
+    assert m.num_uavs == 4 and m.trained_num_uavs == 2
     assert json.loads((out / "metrics.json").read_text())["num_uavs"] == 4
     with pytest.raises(config_module.ConfigError, match="fc_size"):
-        evaluate(run_dir, episodes=8, overrides=["fc_size=64"], pictures=False)
+        evaluate(run_dir, episodes=EPISODES, overrides=["fc_size=64"], pictures=False)
 
 
 def test_bad_run_dirs_say_what_is_wrong(tmp_path, cli):
@@ -105,34 +110,41 @@ def test_bad_run_dirs_say_what_is_wrong(tmp_path, cli):
     assert proc.returncode == 2 and "does not exist" in proc.stderr
 
 
-def test_exported_act_matches_the_trainers_policy(run_dir):
-    config, actor_params, _ = load_policy(run_dir)
-    agent = make_agent(config)
-    n = config.env.num_uavs
+def test_policy_object_acts_as_the_trainers_policy(run_dir):
+    policy = Policy.load(run_dir)
+    config = policy.config
     env = make_env(config)
+    n = env.num_agents
+    agent = make_agent(config, n, env.action_size)
     obs = jax.random.normal(jax.random.key(0), (3, n, env.obs_size))  # 3 steps, one env
     starts = jnp.array([True, False, False])
-    dist, _ = agent.policy({"actor": actor_params}, agent.init_hidden(1)[0], obs[:, None],
+    dist, _ = agent.policy({"actor": policy.params}, agent.init_hidden(1)[0], obs[:, None],
                            starts[:, None])
-    act = make_act(config, deterministic=True)
-    hidden = initial_actor_hidden(config, n)
+    hidden = policy.init_hidden(n)
     for t in range(3):
-        action, hidden = act(actor_params, obs[t], hidden, jnp.full((n,), starts[t]))
+        action, hidden = policy.act(obs[t], hidden, jnp.full((n,), starts[t]))
         np.testing.assert_allclose(np.asarray(action),
                                    np.clip(np.asarray(dist.mode()[t, 0]), -1, 1), atol=1e-5)
+    with pytest.raises(ValueError, match="needs a key"):
+        policy.act(obs[0], hidden, starts[:1].repeat(n), deterministic=False)
+    # A rollout through the object is the one evaluation reports for the mean action.
+    stats = policy.rollout(env, config.env_params(), jax.random.key(5), episodes=EPISODES)
+    report = evaluate(run_dir, episodes=EPISODES, seed=5, pictures=False)
+    assert float(np.mean(stats["return"])) == pytest.approx(
+        report.results["policy_mean"]["return"]["mean"], abs=1e-6)
 
 
 def test_each_seed_of_a_multi_seed_run_can_be_evaluated(tmp_path):
     out = tmp_path / "two_seeds"
     config = load(CONFIGS / "smoke.toml", ["num_seeds=2", "total_timesteps=512"])
     assert runner.run(config, out, progress=False) == 0
-    first = evaluate(out, episodes=8, pictures=False)
-    second = evaluate(out, episodes=8, pictures=False, seed_index=1)
+    first = evaluate(out, episodes=EPISODES, pictures=False)
+    second = evaluate(out, episodes=EPISODES, pictures=False, seed_index=1)
     assert (out / "eval" / "metrics.json").exists()
     assert json.loads((out / "eval_seed1" / "metrics.json").read_text())["trained_seed"] == 1
-    assert first["trained_seed"] == 0
+    assert first.trained_seed == 0
     # Same scenarios, other trained parameters: the learned policies differ, the reference not.
-    assert first["results"]["reference"] == second["results"]["reference"]
-    assert first["results"]["policy_mean"] != second["results"]["policy_mean"]
+    assert first.results["reference"] == second.results["reference"]
+    assert first.results["policy_mean"] != second.results["policy_mean"]
     with pytest.raises(PolicyLoadError, match="seed index 2, but the run trained 2 seed"):
         load_policy(out, seed_index=2)

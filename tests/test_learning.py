@@ -4,10 +4,12 @@ policy's success and return. About a minute on 2 CPU cores."""
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from jaxuav.config import load
 from jaxuav.env import AutoResetWrapper
-from jaxuav.train import Trainer, make_env
+from jaxuav.mappo.trainer import Trainer
+from jaxuav.registry import make_env
 
 EASY = ["total_timesteps=128000", "num_envs=16", "num_steps=100", "env.max_steps=100",
         "env.num_uavs=2", "env.num_obstacles=0", "fc_size=64", "rnn_size=32", "ent_coef=0"]
@@ -41,6 +43,7 @@ def random_policy_stats(config, num_envs=64):
     return [float(x) for x in run(jax.random.key(123))]
 
 
+@pytest.mark.slow
 def test_short_run_learns_to_reach_targets():
     config = load(None, EASY)
     trainer = Trainer(config)

@@ -4,10 +4,12 @@ from pathlib import Path
 
 import nbclient
 import nbformat
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.slow
 def test_policy_analysis_notebook_runs(monkeypatch):
     monkeypatch.delenv("JAXUAV_RUN_DIR", raising=False)  # train a fresh smoke run
     nb = nbformat.read(ROOT / "notebooks" / "policy_analysis.ipynb", as_version=4)

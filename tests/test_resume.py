@@ -23,8 +23,7 @@ from jaxuav import checkpoint, rundir, runner
 from jaxuav.config import load
 from jaxuav.evaluate import evaluate
 from jaxuav.policy import PolicyLoadError, load_policy
-from jaxuav.runner import seed_keys
-from jaxuav.train import Trainer
+from jaxuav.mappo.trainer import Trainer, seed_keys
 
 SMOKE = ["--config", str(CONFIGS / "smoke.toml"), "--no-progress"]
 
@@ -94,21 +93,29 @@ def test_resume_in_a_fresh_process_is_exact(finished_run, tmp_path, cli):
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_interrupt_saves_then_resume_finishes(tmp_path, sig, cli):
+@pytest.mark.slow
+def test_sigterm_then_ctrl_c_save_and_resume_finishes(tmp_path, cli):
+    """SIGTERM (what schedulers send) to a run, then Ctrl-C (SIGINT) to its resumed process:
+    each finishes its chunk, saves, says how to resume; the last resume completes the run."""
     run_dir = tmp_path / "run"
-    proc = start_training(run_dir, "total_timesteps=8192", "updates_per_chunk=2",
-                          "checkpoint_every=100")
     metrics = run_dir / "metrics.jsonl"
-    wait_for(lambda: metrics.exists() and metrics.read_text().strip())
-    proc.send_signal(sig)
-    out, err = proc.communicate(timeout=300)
-    assert proc.returncode == 130, err[-2000:]
-    assert "--resume" in err
-    saved = saved_steps(run_dir)
-    assert saved and saved[-1] == len(metric_rows(run_dir)) < 32
-    done = cli("train", "--resume", run_dir, "--no-progress")
-    assert done.returncode == 0, done.stderr[-2000:]
+    first = start_training(run_dir, "total_timesteps=8192", "updates_per_chunk=2",
+                           "checkpoint_every=100")
+    for sig, proc in ((signal.SIGTERM, first), (signal.SIGINT, None)):
+        if proc is None:  # the resumed process
+            proc = subprocess.Popen([sys.executable, "-m", "jaxuav.train", "--resume",
+                                     str(run_dir), "--no-progress"], stdout=subprocess.PIPE,
+                                    stderr=subprocess.PIPE, text=True)
+        done = len(metric_rows(run_dir)) if metrics.exists() else 0
+        wait_for(lambda: metrics.exists() and len(metrics.read_text().splitlines()) > done)
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=300)
+        assert proc.returncode == 130, err[-2000:]
+        assert "--resume" in err
+        saved = saved_steps(run_dir)
+        assert saved and saved[-1] == len(metric_rows(run_dir)) < 32
+    finish = cli("train", "--resume", run_dir, "--no-progress")
+    assert finish.returncode == 0, finish.stderr[-2000:]
     assert [r["update"] for r in metric_rows(run_dir)] == list(range(1, 33))
 
 
@@ -137,8 +144,8 @@ def test_damaged_latest_checkpoint_is_set_aside_and_the_work_saved_again(
     assert metric_rows(run_dir) == metric_rows(finished_run)
     for k, v in final_arrays(finished_run, 16).items():  # retrained exactly, and saved
         np.testing.assert_array_equal(final_arrays(run_dir, 16)[k], v, err_msg=k)
-    metrics = evaluate(run_dir, episodes=4, pictures=False)
-    assert metrics["checkpoint"] == 16
+    metrics = evaluate(run_dir, episodes=16, pictures=False)
+    assert metrics.checkpoint == 16
 
 
 def test_evaluation_falls_back_past_a_damaged_checkpoint_and_names_it(
@@ -241,7 +248,9 @@ def test_non_finite_values_stop_the_run_and_keep_the_last_good_checkpoint(
 
 def test_debug_checks_name_the_first_non_finite_operation(tmp_path, cli, poison_after):
     poison_after(4)
-    proc = cli("train", *SMOKE, "--out", tmp_path / "run", "debug_checks=true")
+    # One epoch of one minibatch: the checked program is the slowest to compile here.
+    proc = cli("train", *SMOKE, "--out", tmp_path / "run", "debug_checks=true",
+               "update_epochs=1", "num_minibatches=1")
     assert proc.returncode == 3, proc.stderr[-2000:]
     assert "debug check in updates 5-8" in proc.stderr and "nan" in proc.stderr.lower()
     assert "last good checkpoint (update 4)" in proc.stderr

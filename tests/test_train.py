@@ -5,11 +5,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxuav.config import load
+from conftest import CONFIGS
+from jaxuav.config import ConfigError, load
+from jaxuav.env import MultiAgentEnv, RendezvousEnv, UAVEnv
 from jaxuav.networks import RecurrentCore, initial_hidden
+from jaxuav.policy import Policy
 from jaxuav.train import Trainer, make_train
 
-SMOKE = "configs/smoke.toml"
+SMOKE = CONFIGS / "smoke.toml"
 
 
 def smoke(*overrides):
@@ -123,12 +126,38 @@ def test_vmapped_seeds_run_in_one_program():
         np.asarray(jax.tree.leaves(single.params)[0]), rtol=1e-4, atol=1e-5)
 
 
-def test_make_train_accepts_another_env_with_the_api():
-    from jaxuav.env import UAVEnv
+def test_make_train_accepts_a_uav_env_of_other_shapes():
     config = smoke("env.num_uavs=3", "total_timesteps=256")
     env = UAVEnv(num_uavs=3, num_obstacles=0, grid_size=10, num_neighbours=1,
                  num_obstacles_observed=1, patch_half=1)
-    state, metrics = jax.jit(make_train(config, env=env))(jax.random.key(0))
+    with pytest.raises(ConfigError, match="env.max_steps: set in the config, but an env of"):
+        make_train(config, env=env)  # the config's env params would be silently unused
+    params = env.default_params.replace(max_steps=40)
+    state, metrics = jax.jit(make_train(load(None, ["total_timesteps=256", "num_envs=4",
+                                                    "num_steps=64", "chunk_length=16"]),
+                                        env, params))(jax.random.key(0))
     kernel = state.params["actor"]["params"]["Torso_0"]["Dense_0"]["kernel"]
     assert kernel.shape[0] == env.obs_size != Trainer(config).raw_env.obs_size
     assert np.isfinite(np.asarray(metrics["value_loss"])).all()
+
+
+def test_trains_and_evaluates_another_env_of_the_contract():
+    """A 2D rendezvous env sharing no code with UAVEnv, with 2 actions and 2 reward components:
+    it trains (and learns to meet), and the policy object evaluates it."""
+    env = RendezvousEnv(num_agents=3)
+    assert isinstance(env, MultiAgentEnv)
+    params = env.default_params.replace(max_steps=60)
+    config = load(None, ["total_timesteps=24000", "num_envs=8", "num_steps=60",
+                         "chunk_length=20", "fc_size=32", "rnn_size=16", "lr=3e-3"])
+    state, metrics = jax.jit(make_train(config, env, params))(jax.random.key(0))
+    assert state.params["actor"]["params"]["log_std"].shape == (env.action_size,) == (2,)
+    assert {"r_time", "r_progress", "final_distance", "success_rate"} <= set(metrics)
+    assert "r_coverage" not in metrics
+    distance = np.asarray(metrics["final_distance"])
+    assert distance[-5:].mean() < 0.6 * distance[:5].mean(), distance
+    policy = Policy(config, state.params["actor"], env.action_size)
+    stats = policy.rollout(env, params, jax.random.key(1), episodes=32)
+    assert stats["components"].shape == (32, 2) and stats["final_distance"].shape == (32,)
+    assert np.all((stats["length"] >= 1) & (stats["length"] <= 60))
+    obs, _ = env.reset(jax.random.key(2), params)
+    assert env.observation_spec(params).contains(obs)

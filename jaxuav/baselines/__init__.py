@@ -1,8 +1,7 @@
-"""Non-learning planners and the policy-evaluation helpers they share with learned policies."""
+"""Non-learning planners: the hand-written reference controller and uniform random actions."""
 
-from jaxuav.baselines.evaluate_policy import rollout_episode, rollout_stats
 from jaxuav.baselines.reference import (ObsView, ReferenceConfig, decode_obs, random_action,
-                                        reference_action, reference_policy)
+                                        random_policy, reference_action, reference_policy)
 
-__all__ = ["reference_action", "reference_policy", "random_action", "ReferenceConfig", "ObsView",
-           "decode_obs", "rollout_stats", "rollout_episode"]
+__all__ = ["reference_action", "reference_policy", "random_action", "random_policy",
+           "ReferenceConfig", "ObsView", "decode_obs"]

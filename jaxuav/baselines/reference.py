@@ -54,12 +54,13 @@ import jax.numpy as jnp
 from flax import struct
 from jax.tree_util import Partial
 
-from jaxuav.env.sensing import NEIGHBOUR_SIZE, OBSTACLE_SIZE, SELF_SIZE
+from jaxuav.env.obs_layout import ObsLayout
 from jaxuav.env.types import EnvParams
 
 
 class ObsView(NamedTuple):
-    """One UAV's observation decoded back to SI units (see UAVEnv's docstring for the layout).
+    """One UAV's observation decoded back to SI units (laid out by `ObsLayout`, described in
+    UAVEnv's docstring).
 
     Shapes for obs (..., obs_size); K neighbour slots, L obstacle slots.
     """
@@ -83,38 +84,35 @@ class ObsView(NamedTuple):
 
 def decode_obs(obs: jax.Array, params: EnvParams, num_neighbours: int,
                num_obstacles_observed: int, num_rays: int) -> ObsView:
-    """Split and unscale obs (..., obs_size) into an `ObsView`."""
-    k, m = num_neighbours, num_obstacles_observed
+    """Split and unscale obs (..., obs_size) into an `ObsView` (the coverage patch is the
+    rest of obs_size, so its size need not be given)."""
+    layout = ObsLayout.from_size(obs.shape[-1], num_neighbours, num_obstacles_observed, num_rays)
+    b = layout.decode(obs)
+    nb, ob = layout.neighbour_fields(b.neighbours), layout.obstacle_fields(b.obstacles)
     pos_scale = jnp.stack([params.arena_size / 2, params.arena_size / 2, params.ceiling / 2])
     vel_scale = jnp.stack([params.max_speed_h, params.max_speed_h, params.max_speed_v])
-    lead = obs.shape[:-1]
-    nb_start = SELF_SIZE
-    ob_start = nb_start + NEIGHBOUR_SIZE * k
-    patch_start = ob_start + OBSTACLE_SIZE * m
-    nb = obs[..., nb_start:ob_start].reshape(*lead, k, NEIGHBOUR_SIZE)
-    ob = obs[..., ob_start:patch_start].reshape(*lead, m, OBSTACLE_SIZE)
     r = params.sensing_radius
-    to_surface, surface = ob[..., 0:2] * r, ob[..., 2] * r
+    to_surface, surface = ob.to_surface * r, ob.surface * r
     # to_surface = (unit vector to the axis) * surface: it points away from the axis when the
     # UAV is inside the cylinder's footprint (surface < 0, flying over it).
     to_axis = to_surface / jnp.sqrt(jnp.sum(to_surface ** 2, -1, keepdims=True) + 1e-12) \
         * jnp.where(surface < 0, -1.0, 1.0)[..., None]
     return ObsView(
-        pos=(obs[..., 0:3] + 1.0) * pos_scale,
-        vel=obs[..., 3:6] * vel_scale,
-        to_target=obs[..., 6:9] * pos_scale,
-        time_left=obs[..., 13],
-        nb_rel_pos=nb[..., 0:3] * r,
-        nb_rel_vel=nb[..., 3:6] * params.max_speed_h,
-        nb_visible=nb[..., 6] > 0.5,
+        pos=(b.position + 1.0) * pos_scale,
+        vel=b.velocity * vel_scale,
+        to_target=b.target_vector * pos_scale,
+        time_left=b.time_left,
+        nb_rel_pos=nb.rel_pos * r,
+        nb_rel_vel=nb.rel_vel * params.max_speed_h,
+        nb_visible=nb.visible > 0.5,
         ob_to_surface=to_surface,
         ob_surface=surface,
-        ob_above=ob[..., 3] * params.ceiling,
-        ob_radius=ob[..., 4] * r,
-        ob_centre=to_axis * (surface + ob[..., 4] * r)[..., None],
-        ob_visible=ob[..., 5] > 0.5,
-        coverage_patch=obs[..., patch_start:obs.shape[-1] - num_rays],
-        rays=obs[..., obs.shape[-1] - num_rays:] * r,
+        ob_above=ob.above * params.ceiling,
+        ob_radius=ob.radius * r,
+        ob_centre=to_axis * (surface + ob.radius * r)[..., None],
+        ob_visible=ob.visible > 0.5,
+        coverage_patch=b.patch,
+        rays=b.rays * r,
     )
 
 
@@ -305,7 +303,7 @@ def _policy(num_neighbours: int, num_obstacles_observed: int, num_rays: int) -> 
 
 def reference_policy(env, params: EnvParams, config: ReferenceConfig = ReferenceConfig()
                      ) -> Partial:
-    """The reference rule as a policy_fn(key, obs) -> action for `env` (see evaluate_policy).
+    """The reference rule as a policy_fn(key, obs) -> action for `env` (see jaxuav.evaluation).
 
     A `jax.tree_util.Partial`: params and config are traced, so changing them does not recompile
     a rollout.
@@ -314,6 +312,13 @@ def reference_policy(env, params: EnvParams, config: ReferenceConfig = Reference
                    config)
 
 
-def random_action(key: jax.Array, obs: jax.Array) -> jax.Array:
-    """Uniform random actions (N, 3) in [-1, 1] for obs (N, obs_size)."""
-    return jax.random.uniform(key, (*obs.shape[:-1], 3), minval=-1.0, maxval=1.0)
+def random_action(key: jax.Array, obs: jax.Array, action_size: int = 3) -> jax.Array:
+    """Uniform random actions (N, action_size) in [-1, 1] for obs (N, obs_size)."""
+    return jax.random.uniform(key, (*obs.shape[:-1], action_size), minval=-1.0, maxval=1.0)
+
+
+@functools.lru_cache(maxsize=None)
+def random_policy(action_size: int) -> Callable:
+    """policy_fn(key, obs) of uniform random actions for an env's action size (one function
+    object per size, so rollouts of it compile once)."""
+    return functools.partial(random_action, action_size=action_size)

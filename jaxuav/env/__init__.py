@@ -1,8 +1,13 @@
-"""The 3D multi-UAV environment: `UAVEnv`, its `EnvParams` and `EnvState`, and auto-reset."""
+"""Environments on one functional contract (`protocol`): the 3D multi-UAV world `UAVEnv` with
+its `EnvParams` and `EnvState`, a small 2D `RendezvousEnv`, and the auto-reset wrapper."""
 
+from jaxuav.env.obs_layout import ObsLayout
+from jaxuav.env.protocol import ArraySpec, EpisodeMetric, MultiAgentEnv
+from jaxuav.env.rendezvous import RendezvousEnv, RendezvousParams
 from jaxuav.env.types import EnvParams, EnvState
 from jaxuav.env.uav_env import UAVEnv
 from jaxuav.env.wrappers import AutoResetState, AutoResetWrapper, EpisodeStats
 
-__all__ = ["UAVEnv", "EnvParams", "EnvState", "AutoResetWrapper", "AutoResetState",
+__all__ = ["MultiAgentEnv", "ArraySpec", "EpisodeMetric", "ObsLayout", "UAVEnv", "EnvParams", "EnvState",
+           "RendezvousEnv", "RendezvousParams", "AutoResetWrapper", "AutoResetState",
            "EpisodeStats"]

@@ -6,17 +6,8 @@ import jax
 import jax.numpy as jnp
 
 from jaxuav.env import coverage
+from jaxuav.env.obs_layout import NeighbourSlot, ObsBlocks, ObsLayout, ObstacleSlot
 from jaxuav.env.types import EnvParams, EnvState
-
-SELF_SIZE = 3 + 3 + 7 + 1  # position, velocity, target (vector, direction, distance), time left
-NEIGHBOUR_SIZE = 7  # relative position, relative velocity, visible
-OBSTACLE_SIZE = 6  # vector to surface (x, y), surface distance, height above UAV, radius, visible
-
-
-def obs_size(num_neighbours: int, num_obstacles_observed: int, patch_half: int,
-             num_rays: int = 0) -> int:
-    return (SELF_SIZE + NEIGHBOUR_SIZE * num_neighbours + OBSTACLE_SIZE * num_obstacles_observed
-            + (2 * patch_half + 1) ** 2 + num_rays)
 
 
 def range_rays(state: EnvState, params: EnvParams, num_rays: int) -> jax.Array:
@@ -74,15 +65,16 @@ def _nearest(dist: jax.Array, visible: jax.Array, k: int) -> tuple[jax.Array, ja
 
 
 def _take(values: jax.Array, idx: jax.Array, mask: jax.Array) -> jax.Array:
-    """values (N, C, D) gathered at idx (N, k) -> (N, k, D), zero where masked."""
-    values = values if values.shape[1] > 0 else jnp.zeros((values.shape[0], 1, values.shape[2]))
-    out = jnp.take_along_axis(values, idx[..., None], axis=1)
-    return jnp.where(mask[..., None], out, 0.0)
+    """values (N, C, ...) gathered at idx (N, k) -> (N, k, ...), zero where masked."""
+    if values.shape[1] == 0:
+        values = jnp.zeros((values.shape[0], 1) + values.shape[2:], values.dtype)
+    trailing = (None,) * (values.ndim - 2)
+    out = jnp.take_along_axis(values, idx[(...,) + trailing], axis=1)
+    return jnp.where(mask[(...,) + trailing], out, 0.0)
 
 
-def observe(state: EnvState, params: EnvParams, num_neighbours: int,
-            num_obstacles_observed: int, patch_half: int, num_rays: int = 0) -> jax.Array:
-    """(N, obs_size) float32 local observations; see UAVEnv's docstring for every entry."""
+def observe(state: EnvState, params: EnvParams, layout: ObsLayout) -> jax.Array:
+    """(N, layout.size) float32 local observations; see UAVEnv's docstring for every entry."""
     n = state.pos.shape[0]
     half_arena = params.arena_size / 2.0
     pos_scale = jnp.stack([half_arena, half_arena, params.ceiling / 2.0])
@@ -91,26 +83,17 @@ def observe(state: EnvState, params: EnvParams, num_neighbours: int,
 
     to_target = state.target - state.pos
     target_dist = jnp.sqrt(jnp.sum(to_target * to_target, -1, keepdims=True) + 1e-9)
-    time_left = 1.0 - state.t / params.max_steps
-    own = jnp.concatenate([
-        state.pos / pos_scale - 1.0,
-        state.vel / vel_scale,
-        to_target / pos_scale,
-        to_target / target_dist,
-        target_dist / params.arena_size,
-        jnp.broadcast_to(time_left, (n, 1)),
-    ], axis=-1)
 
     # Other UAVs: only flying ones within the sensing radius, nearest first.
     rel = state.pos[None, :, :] - state.pos[:, None, :]  # (N, N, 3): j relative to i
     dist = jnp.sqrt(jnp.sum(rel * rel, -1) + 1e-9)
     visible = flying[None, :] & ~jnp.eye(n, dtype=bool) & (dist < params.sensing_radius)
-    idx, mask = _nearest(dist, visible, num_neighbours)
-    rel_vel = state.vel[None, :, :] - state.vel[:, None, :]
-    neighbour_feats = jnp.concatenate(
-        [rel / params.sensing_radius, rel_vel / params.max_speed_h], axis=-1)
-    neighbours = jnp.concatenate(
-        [_take(neighbour_feats, idx, mask), mask[..., None].astype(jnp.float32)], axis=-1)
+    idx, mask = _nearest(dist, visible, layout.num_neighbours)
+    neighbours = ObsLayout.encode_slots(NeighbourSlot(
+        rel_pos=_take(rel / params.sensing_radius, idx, mask),
+        rel_vel=_take((state.vel[None, :, :] - state.vel[:, None, :]) / params.max_speed_h, idx,
+                      mask),
+        visible=mask.astype(jnp.float32)))
 
     # Obstacles: horizontal vector to the nearest point of each cylinder's surface.
     centre = state.obstacles[None, :, :2] - state.pos[:, None, :2]  # (N, M, 2)
@@ -118,28 +101,32 @@ def observe(state: EnvState, params: EnvParams, num_neighbours: int,
     radius = jnp.broadcast_to(state.obstacles[None, :, 2], centre_dist.shape)
     surface = centre_dist - radius  # (N, M) m, negative inside
     above = state.obstacles[None, :, 3] - state.pos[:, None, 2]
+    in_range = surface < params.sensing_radius
     # Slots go to the obstacles that can be hit first: an obstacle whose top is more than
     # overfly_margin below the UAV ranks after every taller one (it is still visible, and
     # still listed if slots remain), so low buildings flown over never hide a tall one ahead.
     rank = surface + jnp.where(above < -params.overfly_margin, 2.0 * params.sensing_radius, 0.0)
-    o_idx, o_mask = _nearest(rank, surface < params.sensing_radius, num_obstacles_observed)
-    obstacle_feats = jnp.concatenate([
-        centre / centre_dist[..., None] * surface[..., None] / params.sensing_radius,
-        surface[..., None] / params.sensing_radius,
-        above[..., None] / params.ceiling,
-        radius[..., None] / params.sensing_radius,
-    ], axis=-1)
-    obstacles = jnp.concatenate(
-        [_take(obstacle_feats, o_idx, o_mask), o_mask[..., None].astype(jnp.float32)], axis=-1)
+    o_idx, o_mask = _nearest(rank, in_range, layout.num_obstacles_observed)
+    obstacles = ObsLayout.encode_slots(ObstacleSlot(
+        to_surface=_take(centre / centre_dist[..., None] * surface[..., None]
+                         / params.sensing_radius, o_idx, o_mask),
+        surface=_take(surface / params.sensing_radius, o_idx, o_mask),
+        above=_take(above / params.ceiling, o_idx, o_mask),
+        radius=_take(radius / params.sensing_radius, o_idx, o_mask),
+        visible=o_mask.astype(jnp.float32)))
 
-    cover = coverage.patch(state.covered, state.pos, params, patch_half)
-    return jnp.concatenate([
-        own,
-        neighbours.reshape(n, -1),
-        obstacles.reshape(n, -1),
-        cover,
-        range_rays(state, params, num_rays),
-    ], axis=-1).astype(jnp.float32)
+    return layout.encode(ObsBlocks(
+        position=state.pos / pos_scale - 1.0,
+        velocity=state.vel / vel_scale,
+        target_vector=to_target / pos_scale,
+        target_direction=to_target / target_dist,
+        target_distance=target_dist[:, 0] / params.arena_size,
+        time_left=jnp.broadcast_to(1.0 - state.t / params.max_steps, (n,)),
+        neighbours=neighbours,
+        obstacles=obstacles,
+        patch=coverage.patch(state.covered, state.pos, params, layout.patch_half),
+        rays=range_rays(state, params, layout.num_rays),
+    ))
 
 
 def global_state_from_obs(obs: jax.Array, state: EnvState) -> jax.Array:

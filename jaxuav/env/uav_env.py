@@ -8,7 +8,20 @@ import jax
 import jax.numpy as jnp
 
 from jaxuav.env import coverage, dynamics, reward, scenario, sensing
+from jaxuav.env.obs_layout import ObsLayout
+from jaxuav.env.protocol import ArraySpec, EpisodeMetric
 from jaxuav.env.types import EnvParams, EnvState
+
+# Per-episode statistics the auto-reset wrapper keeps (see EpisodeMetric); the logged ones are
+# also columns of metrics.jsonl.
+EPISODE_METRICS = {
+    "crash_ground": EpisodeMetric("sum", dtype="int32", logged=True),  # UAVs crashed, by cause
+    "crash_obstacle": EpisodeMetric("sum", dtype="int32", logged=True),
+    "crash_uav": EpisodeMetric("sum", dtype="int32", logged=True),
+    "coverage": EpisodeMetric("last", logged=True),  # fraction of the grid covered
+    "min_separation": EpisodeMetric("min"),  # m between flying UAVs (inf if never two)
+    "fence_contacts": EpisodeMetric("sum", dtype="int32"),  # UAV-steps at the geofence
+}
 
 
 class UAVEnv:
@@ -22,7 +35,9 @@ class UAVEnv:
     L = num_obstacles_observed, P = 2 * patch_half + 1, R = num_rays.
 
     Observation (N, obs_size) float32, obs_size = 14 + 7 K + 6 L + P^2 + R (94 by default),
-    independent of N. For each UAV, in order:
+    independent of N. `ObsLayout` (env.obs_layout) defines the layout: its slices, encode and
+    decode are the definition, and the indices and sizes below are checked against it by the
+    tests. For each UAV, in order:
       [0:3]   own position: x / (S/2) - 1, y / (S/2) - 1, z / (H/2) - 1  (S arena side, H ceiling)
       [3:6]   own velocity: vx / v_h, vy / v_h, vz / v_v  (speed limits)
       [6:9]   vector to own target, scaled like the position: dx / (S/2), dy / (S/2), dz / (H/2)
@@ -95,8 +110,12 @@ class UAVEnv:
     "arrived", "crashed" (N,) bool (status after the step); "arrived_now", "crash_ground",
     "crash_obstacle", "crash_uav", "fence" (N,) bool (events of this step); "coverage" ()
     fraction of the grid covered; "action_nonfinite", "action_clipped" (N,) int32;
-    "min_separation" () m between UAVs flying at the start of the step (inf if fewer than two).
+    "min_separation" () m between UAVs flying at the start of the step (inf if fewer than two);
+    "metrics": the per-step values of `episode_metrics` (see `jaxuav.env.protocol`), plus
+    "path_length" (N,) m flown and "arrival_step" (N,) step of arrival (-1: not arrived).
     """
+
+    reward_components = ("time", "safety", "coverage")
 
     def __init__(self, num_uavs: int = 4, num_obstacles: int = 8, grid_size: int = 20,
                  num_neighbours: int = 3, num_obstacles_observed: int = 3, patch_half: int = 2,
@@ -114,6 +133,28 @@ class UAVEnv:
         self.num_obstacles_observed = num_obstacles_observed
         self.patch_half = patch_half
         self.num_rays = num_rays
+        self.episode_metrics = {
+            **EPISODE_METRICS,
+            "path_length": EpisodeMetric("sum", (num_uavs,)),  # m flown per UAV
+            "arrival_step": EpisodeMetric("max", (num_uavs,), "int32", initial=-1),
+        }
+
+    def _shapes(self) -> tuple[int, ...]:
+        return (self.num_uavs, self.num_obstacles, self.grid_size, self.num_neighbours,
+                self.num_obstacles_observed, self.patch_half, self.num_rays)
+
+    # A pure function of its shapes: envs with equal shapes are the same env, so a jitted
+    # function that takes the env as a static argument compiles once for all of them.
+    def __eq__(self, other) -> bool:
+        return type(other) is type(self) and other._shapes() == self._shapes()
+
+    def __hash__(self) -> int:
+        return hash((type(self).__name__, self._shapes()))
+
+    def __repr__(self) -> str:
+        names = ("num_uavs", "num_obstacles", "grid_size", "num_neighbours",
+                 "num_obstacles_observed", "patch_half", "num_rays")
+        return f"UAVEnv({', '.join(f'{k}={v}' for k, v in zip(names, self._shapes()))})"
 
     # ----------------------------------------------------------------------------------- sizes
     @property
@@ -121,9 +162,14 @@ class UAVEnv:
         return EnvParams()
 
     @property
+    def obs_layout(self) -> ObsLayout:
+        """Where each block of an observation lies; encodes, decodes and sizes it."""
+        return ObsLayout(self.num_neighbours, self.num_obstacles_observed, self.patch_half,
+                         self.num_rays)
+
+    @property
     def obs_size(self) -> int:
-        return sensing.obs_size(self.num_neighbours, self.num_obstacles_observed, self.patch_half,
-                                self.num_rays)
+        return self.obs_layout.size
 
     @property
     def action_size(self) -> int:
@@ -132,6 +178,22 @@ class UAVEnv:
     @property
     def global_state_size(self) -> int:
         return self.num_uavs * (self.obs_size + 2) + self.num_uavs
+
+    @property
+    def num_agents(self) -> int:
+        return self.num_uavs
+
+    def observation_spec(self, params: EnvParams) -> ArraySpec:
+        return ArraySpec((self.num_uavs, self.obs_size))
+
+    def action_spec(self, params: EnvParams) -> ArraySpec:
+        return ArraySpec((self.num_uavs, self.action_size), low=-1.0, high=1.0)
+
+    def global_state_spec(self, params: EnvParams) -> ArraySpec:
+        return ArraySpec((self.num_uavs, self.global_state_size))
+
+    def active(self, state: EnvState) -> jax.Array:
+        return state.flying
 
     def check_params(self, params: EnvParams) -> list[str]:
         """Problems (human-readable) with params for this env's shapes; empty if none."""
@@ -155,8 +217,7 @@ class UAVEnv:
         return self.observe(state, params), state
 
     def observe(self, state: EnvState, params: EnvParams) -> jax.Array:
-        return sensing.observe(state, params, self.num_neighbours, self.num_obstacles_observed,
-                               self.patch_half, self.num_rays)
+        return sensing.observe(state, params, self.obs_layout)
 
     def global_state(self, state: EnvState, params: EnvParams) -> jax.Array:
         """(N, global_state_size): joint observation + status of all UAVs, plus agent id."""
@@ -230,5 +291,15 @@ class UAVEnv:
             "action_nonfinite": clean.nonfinite,
             "action_clipped": clean.clipped,
             "min_separation": jnp.min(jnp.where(both, separation, jnp.inf)),
+        }
+        info["metrics"] = {
+            "crash_ground": jnp.sum(info["crash_ground"]),
+            "crash_obstacle": jnp.sum(info["crash_obstacle"]),
+            "crash_uav": jnp.sum(info["crash_uav"]),
+            "coverage": info["coverage"],
+            "min_separation": info["min_separation"],
+            "fence_contacts": jnp.sum(info["fence"]),
+            "path_length": jnp.linalg.norm(pos - state.pos, axis=-1),
+            "arrival_step": jnp.where(arrived_now, new_state.t, -1),
         }
         return obs, new_state, jnp.broadcast_to(team_reward, (n,)), done, info

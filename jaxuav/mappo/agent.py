@@ -26,16 +26,16 @@ class Agent(NamedTuple):
     critic_cell: str | None
     rnn_size: int
     centralised: bool
-    num_uavs: int
+    num_agents: int
 
     @property
     def critic_per_env(self) -> int:
         """K: critic sequences per env."""
-        return 1 if self.centralised else self.num_uavs
+        return 1 if self.centralised else self.num_agents
 
     def init_hidden(self, num_envs: int) -> tuple:
         """(actor hidden for E N sequences, critic hidden for E K sequences), all zeros."""
-        return (initial_hidden(self.actor_cell, num_envs * self.num_uavs, self.rnn_size),
+        return (initial_hidden(self.actor_cell, num_envs * self.num_agents, self.rnn_size),
                 initial_hidden(self.critic_cell, num_envs * self.critic_per_env, self.rnn_size))
 
     def critic_input(self, obs: jax.Array, global_state: jax.Array) -> jax.Array:
@@ -76,12 +76,13 @@ def _reshape_dist(dist: Any, lead: tuple) -> distrax.MultivariateNormalDiag:
     return distrax.MultivariateNormalDiag(mean, scale)
 
 
-def make_agent(config: Config) -> Agent:
+def make_agent(config: Config, num_agents: int, action_size: int) -> Agent:
+    """The networks of `config` for an env with `num_agents` agents of `action_size` actions."""
     actor_cell = config.cell if config.rnn in ("both", "actor") else None
     critic_cell = config.cell if config.rnn in ("both", "critic") else None
     common = dict(fc_size=config.fc_size, rnn_size=config.rnn_size, activation=config.activation)
     return Agent(
-        actor=Actor(action_size=3, cell=actor_cell, init_log_std=config.init_log_std, **common),
+        actor=Actor(action_size=action_size, cell=actor_cell, init_log_std=config.init_log_std, **common),
         critic=Critic(cell=critic_cell, **common),
         actor_cell=actor_cell, critic_cell=critic_cell, rnn_size=config.rnn_size,
-        centralised=config.critic == "centralised", num_uavs=config.env.num_uavs)
+        centralised=config.critic == "centralised", num_agents=num_agents)

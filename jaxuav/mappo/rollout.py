@@ -72,7 +72,7 @@ def rollout(agent: Agent, env, params: dict, env_params, carry: EnvCarry, key: j
         final_v = jax.lax.cond(jnp.any(truncated), final_value,
                                lambda _: jnp.zeros_like(value[0]), None)
         episode_end = info["episode_done"]
-        active = ~(carry.env_state.env_state.arrived | carry.env_state.env_state.crashed)
+        active = jax.vmap(env.active)(carry.env_state)
         transition = Transition(
             obs=carry.obs, critic_obs=carry.critic_obs, starts=carry.starts, active=active,
             action=action[0], log_prob=log_prob[0], value=value[0], reward=reward[:, 0],

@@ -1,7 +1,10 @@
 """Roll a policy out over many episodes (jitted, vmapped) and collect per-episode metrics.
 
-A policy is `policy_fn(key, obs) -> action` for one env: obs (N, obs_size), action (N, 3) in
-[-1, 1]. A recurrent policy passes `init_carry` (its state for one env, e.g. (N, hidden)) and has
+`rollout_stats` works for any env of the contract in `jaxuav.env.protocol`; `rollout_episode`,
+which records trajectories for pictures, also reads `state.pos`, `state.arrived`,
+`state.crashed` and info["coverage"], as `UAVEnv` has them.
+A policy is `policy_fn(key, obs) -> action` for one env: obs (N, obs_size), action
+(N, action_size) in [-1, 1]. A recurrent policy passes `init_carry` (its state for one env, e.g. (N, hidden)) and has
 the form `policy_fn(key, obs, carry, done) -> (action, carry)`, where done (N,) bool is the
 previous step's done (all True on an episode's first observation): reset the carry there.
 
@@ -21,7 +24,6 @@ import numpy as np
 from jax.tree_util import Partial
 
 from jaxuav.env import AutoResetWrapper
-from jaxuav.env.types import EnvParams, EnvState
 
 
 def _stateless(policy: Callable, key: jax.Array, obs: jax.Array, carry: Any, done: jax.Array):
@@ -37,18 +39,18 @@ def _as_recurrent(policy_fn: Callable, init_carry: Any) -> tuple[Partial, Any]:
 
 
 @partial(jax.jit, static_argnames=("env", "num_episodes"))
-def _rollout_stats(env, policy: Partial, key: jax.Array, num_episodes: int, params: EnvParams,
+def _rollout_stats(env, policy: Partial, key: jax.Array, num_episodes: int, params: Any,
                    init_carry: Any) -> dict[str, jax.Array]:
     wrapped = AutoResetWrapper(env)
     k_reset, key = jax.random.split(key)
     obs, state = jax.vmap(wrapped.reset, (0, None))(jax.random.split(k_reset, num_episodes),
                                                      params)
     carry = jax.tree.map(lambda x: jnp.broadcast_to(x, (num_episodes, *jnp.shape(x))), init_carry)
-    done = jnp.ones((num_episodes, env.num_uavs), bool)
+    done = jnp.ones((num_episodes, env.num_agents), bool)
     # Placeholder per-episode stats with the right shapes, filled when each episode first ends.
     _, _, _, _, info0 = jax.eval_shape(lambda: jax.vmap(wrapped.step, (0, 0, 0, None))(
         jax.random.split(key, num_episodes), state,
-        jnp.zeros((num_episodes, env.num_uavs, 3)), params))
+        jnp.zeros((num_episodes, env.num_agents, env.action_size)), params))
     stats = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), info0["episode"])
     recorded = jnp.zeros(num_episodes, bool)
 
@@ -69,26 +71,26 @@ def _rollout_stats(env, policy: Partial, key: jax.Array, num_episodes: int, para
 
 
 def rollout_stats(env, policy_fn: Callable, key: jax.Array, num_episodes: int,
-                  params: EnvParams, init_carry: Any = None) -> dict[str, np.ndarray]:
+                  params: Any, init_carry: Any = None) -> dict[str, np.ndarray]:
     """Run num_episodes independent episodes of `env` to their end under policy_fn.
 
     Episodes run in parallel (vmap) inside one compiled while-loop, which stops once every
     episode has ended (terminated, or truncated at params.max_steps).
     Returns per-episode numpy arrays (E = num_episodes):
-      "return" (E,) team return; "components" (E, 3) summed r_time, r_safety, r_coverage;
-      "arrivals", "crashes" (E,) fraction of UAVs that arrived / crashed;
-      "crash_causes" (E, 3) int counts of ground, obstacle, UAV-UAV crashes;
-      "coverage" (E,) fraction of the grid covered at the end; "success" (E,) bool, all arrived;
-      "length" (E,) int steps; "min_separation" (E,) m between flying UAVs (inf if never two).
+      "return" (E,) team return; "components" (E, R) summed reward components (unweighted,
+      in the order of env.reward_components); "arrivals", "crashes" (E,) fraction of agents
+      that arrived / crashed; "success" (E,) bool, all arrived; "length" (E,) int steps; and
+      each of env.episode_metrics by name, (E, *shape) (for UAVEnv: crashes by cause,
+      coverage, min_separation, fence_contacts, path_length, arrival_step).
     """
     policy, carry = _as_recurrent(policy_fn, init_carry)
     stats = _rollout_stats(env, policy, key, num_episodes, params, carry)
     return {name: np.asarray(value) for name, value in jax.device_get(stats).items()}
 
 
-def rollout_episode(env, policy_fn: Callable, key: jax.Array, params: EnvParams,
+def rollout_episode(env, policy_fn: Callable, key: jax.Array, params: Any,
                     num_steps: int | None = None, init_carry: Any = None
-                    ) -> tuple[dict[str, np.ndarray], EnvState]:
+                    ) -> tuple[dict[str, np.ndarray], Any]:
     """One episode of the raw env, for pictures and waypoints; policy_fn as in rollout_stats.
 
     Runs num_steps steps (default params.max_steps), stopping the record where the episode ends.
@@ -114,11 +116,11 @@ def rollout_episode(env, policy_fn: Callable, key: jax.Array, params: EnvParams,
 
 
 @partial(jax.jit, static_argnames=("env", "num_steps"))
-def _episode(env, policy: Partial, key: jax.Array, params: EnvParams, init_carry: Any,
+def _episode(env, policy: Partial, key: jax.Array, params: Any, init_carry: Any,
              num_steps: int):
     k_reset, key = jax.random.split(key)
     obs, state = env.reset(k_reset, params)
-    done = jnp.ones(env.num_uavs, bool)
+    done = jnp.ones(env.num_agents, bool)
 
     def step(loop, k):
         obs, state, carry, done, over = loop

@@ -1,0 +1,49 @@
+"""The package's shape: public names, one version, shipped configs, the `jaxuav` command, and
+imports that go one way (the library never loads the host layer)."""
+
+import subprocess
+import sys
+
+import pytest
+
+import jaxuav
+from jaxuav import cli
+from jaxuav.config import load, shipped_configs
+
+HOST_LAYER = ("jaxuav.runner", "jaxuav.train", "jaxuav.evaluate", "jaxuav.cli", "jaxuav.demo")
+
+
+def test_library_modules_never_import_the_host_layer():
+    code = ("import sys, jaxuav.env, jaxuav.registry, jaxuav.mappo.trainer, jaxuav.policy, "
+            "jaxuav.evaluation, jaxuav.baselines, jaxuav.checkpoint, jaxuav.replay; "
+            f"print([m for m in {HOST_LAYER!r} if m in sys.modules])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "[]"
+
+
+def test_public_names_resolve_and_version_is_single_sourced():
+    from importlib.metadata import version
+
+    for name in jaxuav.__all__:
+        assert getattr(jaxuav, name) is not None, name
+    assert version("jaxuav") == jaxuav.__version__
+    env, params = jaxuav.make("UAV-8-v0")
+    assert env.num_agents == 8 and isinstance(env, jaxuav.MultiAgentEnv)
+
+
+def test_shipped_configs_load_by_name_and_scenarios_set_defaults():
+    assert {"default", "paper", "smoke"} <= set(shipped_configs())
+    assert load("paper").ent_coef == 0.1
+    windy = load(None, ["env.scenario=UAV-windy-v0", "env.wind_std=0.5"])
+    assert windy.env_params().wind_std == 0.5  # the key overrides the scenario's 1.0
+    assert windy.env_params().wind_mean.tolist() == pytest.approx([0.3, 0.0, 0.0])
+    assert load(None, ["env.scenario=UAV-8-v0"]).env.num_uavs == 8
+
+
+def test_jaxuav_command_dispatches(capsys):
+    assert cli.main(["--help"]) == 0 and "evaluate" in capsys.readouterr().out
+    assert cli.main(["fly"]) == 2
+    assert cli.main(["train", "--config", "smoke", "lrr=1"]) == 2
+    assert "lrr: unknown key" in capsys.readouterr().err
