@@ -1,14 +1,11 @@
 """Tests of the PettingZoo adapter `jaxuav.adapters.to_pettingzoo` (UAVParallelEnv docstring).
 
 PettingZoo's own API and seed tests; an episode replayed on the raw jax env with the same keys;
-an agent leaving after it crashes; errors; compile-once; importing without the extra. One small
+an agent leaving after it crashes; errors; compile-once; the 2D rendezvous env. One small
 env (2 UAVs, 2 obstacles, 30-step episodes) is compiled once for the module.
 """
 
 from __future__ import annotations
-
-import subprocess
-import sys
 
 import jax
 import numpy as np
@@ -171,17 +168,6 @@ def test_compiles_once(params):
             pz.step({agent: np.zeros(3) for agent in pz.agents})
         assert not pz.agents
     assert counts == {"reset": 1, "step": 1}
-
-
-def test_package_imports_without_pettingzoo():
-    code = ("import sys; sys.modules['pettingzoo'] = None\n"  # makes `import pettingzoo` fail
-            "import jaxuav.adapters\n"
-            "try:\n"
-            "    jaxuav.adapters.to_pettingzoo\n"
-            "except ImportError as err:\n"
-            "    print(err)\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert "jaxuav[pettingzoo]" in out.stdout
 
 
 @pytest.mark.filterwarnings("error")

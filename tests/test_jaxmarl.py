@@ -9,9 +9,6 @@ in for them; the reverse direction trains with jaxuav's own trainer.
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import jax
 import numpy as np
 import pytest
@@ -182,17 +179,6 @@ def test_bad_inputs_raise(uav):
         from_jaxmarl(jaxmarl.make("MPE_simple_spread_v3"))  # discrete actions
     with pytest.raises(TypeError, match="MultiAgentEnv"):
         from_jaxmarl(LogWrapper(spread()))  # wrappers auto-reset inside step
-
-
-def test_package_imports_without_jaxmarl():
-    code = ("import sys; sys.modules['jaxmarl'] = None\n"  # makes `import jaxmarl` fail
-            "import jaxuav.adapters\n"
-            "try:\n"
-            "    jaxuav.adapters.from_jaxmarl\n"
-            "except ImportError as err:\n"
-            "    print(err)\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert "jaxuav[jaxmarl]" in out.stdout
 
 
 def test_jaxuav_trainer_learns_mpe_spread():

@@ -47,3 +47,17 @@ def test_jaxuav_command_dispatches(capsys):
     assert cli.main(["fly"]) == 2
     assert cli.main(["train", "--config", "smoke", "lrr=1"]) == 2
     assert "lrr: unknown key" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("extra,name", [("pettingzoo", "to_pettingzoo"),
+                                        ("jaxmarl", "from_jaxmarl")])
+def test_adapters_import_without_their_optional_extra(extra, name):
+    code = (f"import sys; sys.modules[{extra!r}] = None\n"  # makes `import {extra}` fail
+            "import jaxuav.adapters\n"
+            "try:\n"
+            f"    jaxuav.adapters.{name}\n"
+            "except ImportError as err:\n"
+            "    print(err)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert f"jaxuav[{extra}]" in out.stdout
+
