@@ -185,8 +185,8 @@ def run(config: Config, run_dir: str | Path, resume: bool = False, progress: boo
     checkpoint written is complete and `--resume` continues from it.
     """
     session = TrainingRun(config, Path(run_dir))
-    session.open(resume)
     try:
+        session.open(resume)
         code = session.train(max_updates, progress)
     finally:
         session.close()
@@ -233,15 +233,25 @@ class TrainingRun:
             rundir.write_json(run_dir / rundir.CONFIG, self.config_dict)
         self.mgr = checkpoint.manager(run_dir, self.config.keep_checkpoints)
         state = jax.jit(jax.vmap(self.trainer.init))(seed_keys(self.config))
+        damaged = run_dir / checkpoint.DAMAGED_DIR
         if resume and self.mgr.all_steps():
-            state, self.done_updates = checkpoint.load_latest(
-                self.mgr, lambda step: checkpoint.restore(self.mgr, step, state,
-                                                          self.config_dict),
-                set_aside_damaged=True)
+            try:
+                state, self.done_updates = checkpoint.load_latest(
+                    self.mgr, lambda step: checkpoint.restore(self.mgr, step, state,
+                                                              self.config_dict),
+                    set_aside_damaged=True)
+            except checkpoint.CheckpointError as err:
+                if self.mgr.all_steps():  # readable but foreign: nothing was moved
+                    raise
+                raise checkpoint.CheckpointError(
+                    f"{err}\nEvery checkpoint was damaged; all are kept in {damaged}. "
+                    f"`--resume` again restarts the run from update 0 with its saved "
+                    f"config.") from err
             print(f"resumed {run_dir} at update {self.done_updates}/{self.config.num_updates}")
         elif resume:
-            print(f"no checkpoint yet in {run_dir}: starting it from update 0 with its saved "
-                  f"config")
+            aside = f" (damaged ones are kept in {damaged})" if damaged.is_dir() else ""
+            print(f"no checkpoint in {run_dir}{aside}: starting it from update 0 with its "
+                  f"saved config")
         self.state = state
         self.last_saved = self.done_updates
         rundir.trim_metrics(self.metrics_path, self.done_updates)

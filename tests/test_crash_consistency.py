@@ -97,7 +97,7 @@ def test_sigkill_at_any_moment_loses_at_most_a_chunk_and_resume_is_exact(
         proc = harness(point, n, delay, *(resume if resuming else fresh))
         if resuming:  # the resume itself went through before this kill
             said = (f"resumed {run_dir} at update {resume_at}/" if resume_at
-                    else f"no checkpoint yet in {run_dir}")
+                    else f"no checkpoint in {run_dir}: starting it from update 0")
             assert said in proc.stdout, f"{where}: {proc.stdout[-1500:]}{proc.stderr[-1500:]}"
         assert proc.returncode == -9, f"{where}: not killed\n{proc.stderr[-2000:]}"
         resume_at = check_after_kill(run_dir)

@@ -161,6 +161,21 @@ def test_evaluation_falls_back_past_a_damaged_checkpoint_and_names_it(
     assert saved_steps(run_dir) == [8, 12, 16]  # evaluation never moves anything
 
 
+def test_when_every_checkpoint_is_damaged_resume_says_so_then_restarts(
+        finished_run, tmp_path, cli):
+    run_dir = _copy(finished_run, tmp_path)
+    for step in (8, 12, 16):
+        truncate_one_array_file(run_dir, step)
+    proc = cli("train", "--resume", run_dir, "--no-progress")
+    assert proc.returncode == 2
+    assert "Every checkpoint was damaged" in proc.stderr and "restarts the run" in proc.stderr
+    assert sorted(p.name for p in (run_dir / "damaged_checkpoints").iterdir()) == [
+        "12-1", "16-1", "8-1"]
+    again = cli("train", "--resume", run_dir, "--no-progress", "--max-updates", "0")
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert "starting it from update 0" in again.stdout and "damaged ones are kept" in again.stdout
+
+
 def test_foreign_checkpoint_is_refused_with_the_difference(finished_run, tmp_path, cli):
     run_dir = _copy(finished_run, tmp_path)
     config = json.loads((run_dir / "config.json").read_text())
