@@ -39,10 +39,6 @@ SCENARIOS: dict[str, Scenario] = {
 }
 
 
-def names() -> list[str]:
-    return list(SCENARIOS)
-
-
 def scenario(name: str) -> Scenario:
     if name not in SCENARIOS:
         raise KeyError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIOS)}")
