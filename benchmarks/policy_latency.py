@@ -4,7 +4,8 @@ Freshly initialised actor parameters (nothing is trained: the latency does not d
 weights' values) with the default config (`jaxuav.config.load()`). One call acts for one UAV
 (obs (1, obs_size)) or for the whole group (obs (N, obs_size)); each call is timed on its own,
 including `jax.block_until_ready`, after a warm-up, and the median and p99 over the calls are
-reported.
+reported, without and with the safety filter (`jaxuav.safety`, applied by `Policy.act`
+with shielded=True: one more jitted call per decision).
 
     python benchmarks/policy_latency.py [--calls 2000] [--group 4]
 """
@@ -26,14 +27,15 @@ from common import default_out, write_results  # benchmarks/common.py
 
 
 def measure(policy: Policy, obs_size: int, num_uavs: int, deterministic: bool, calls: int,
-            warmup: int = 50) -> dict:
+            shielded: bool = False, warmup: int = 50) -> dict:
     obs = jax.random.normal(jax.random.key(1), (num_uavs, obs_size))
     hidden = policy.init_hidden(num_uavs)
     starts = jnp.zeros(num_uavs, bool)
     key = jax.random.key(2)
 
     def act():
-        return policy.act(obs, hidden, starts, key=key, deterministic=deterministic)
+        return policy.act(obs, hidden, starts, key=key, deterministic=deterministic,
+                          shielded=shielded)
 
     t0 = time.perf_counter()
     jax.block_until_ready(act())
@@ -46,7 +48,8 @@ def measure(policy: Policy, obs_size: int, num_uavs: int, deterministic: bool, c
         jax.block_until_ready(act())
         times[i] = time.perf_counter() - t0
     times_us = times * 1e6
-    return {"num_uavs": num_uavs, "deterministic": deterministic, "calls": calls,
+    return {"num_uavs": num_uavs, "deterministic": deterministic, "shielded": shielded,
+            "calls": calls,
             "first_call_s": first_s, "median_us": float(np.median(times_us)),
             "p99_us": float(np.percentile(times_us, 99)), "mean_us": float(times_us.mean()),
             "max_us": float(times_us.max())}
@@ -68,15 +71,16 @@ def main() -> None:
     policy = Policy(config, actor_params, env.action_size)
     print(f"actor: rnn={config.rnn} cell={config.cell} fc_size={config.fc_size} "
           f"rnn_size={config.rnn_size}, obs_size={obs_size}; {args.calls} calls each")
-    print(f"{'UAVs':>4} {'action':>8} {'first call s':>12} {'median us':>10} {'p99 us':>9}")
+    print(f"{'UAVs':>4} {'action':>8} {'filter':>6} {'first call s':>12} {'median us':>10} "
+          f"{'p99 us':>9}")
     rows = []
     for num_uavs in (1, args.group):
-        for deterministic in (True, False):
-            r = measure(policy, obs_size, num_uavs, deterministic, args.calls)
+        for deterministic, shielded in ((True, False), (False, False), (True, True)):
+            r = measure(policy, obs_size, num_uavs, deterministic, args.calls, shielded)
             rows.append(r)
             print(f"{num_uavs:>4} {'mean' if deterministic else 'sampled':>8} "
-                  f"{r['first_call_s']:>12.2f} {r['median_us']:>10.0f} {r['p99_us']:>9.0f}",
-                  flush=True)
+                  f"{'on' if shielded else 'off':>6} {r['first_call_s']:>12.2f} "
+                  f"{r['median_us']:>10.0f} {r['p99_us']:>9.0f}", flush=True)
     write_results(args.out, {"config": {"rnn": config.rnn, "cell": config.cell,
                                         "fc_size": config.fc_size, "rnn_size": config.rnn_size,
                                         "obs_size": obs_size}, "results": rows})

@@ -3,7 +3,8 @@
 One factor at a time around the default run (1 seed, 16 envs, rnn=both, 4 UAVs): seeds
 (1, 4, 8, 16; a host loop over one compiled single-seed program, lax.map inside one program,
 and vmap), envs (16, 64, 256), recurrent training sequences (10-step chunks, whole
-rollouts), rnn (both, none), UAVs (2, 4, 8).
+rollouts), rnn (both, none), UAVs (2, 4, 8), the safety filter in training (shield=train) and
+weight conditioning (weights=conditioned, with its vector critic).
 Each case compiles a chunk of updates, runs it once to warm up, then times it (best of
 --repeats). FLOPs are counted from the layer sizes (`network_flops`: the matmuls of the rollout's
 forward passes and of every epoch's forward and backward passes, backward = 2 x forward; XLA's
@@ -26,7 +27,8 @@ from jaxuav.runner import Chunk
 from common import default_out, write_results  # benchmarks/common.py
 
 BASE = {"num_seeds": 1, "num_envs": 16, "rnn": "both", "env.num_uavs": 4,
-        "seed_mode": "sequential", "chunk_length": load(None).chunk_length}
+        "seed_mode": "sequential", "chunk_length": load(None).chunk_length,
+        "shield": "off", "weights": "fixed"}
 
 
 def cases(quick: bool) -> list[dict]:
@@ -37,6 +39,7 @@ def cases(quick: bool) -> list[dict]:
     out += [dict(BASE, num_envs=e) for e in ([64] if quick else [64, 256])]
     out += [dict(BASE, chunk_length=0), dict(BASE, rnn="none")]
     out += [dict(BASE, **{"env.num_uavs": n}) for n in ([8] if quick else [2, 8])]
+    out += [dict(BASE, shield="train"), dict(BASE, weights="conditioned")]
     return out
 
 
@@ -90,7 +93,7 @@ def main() -> None:
     args = ap.parse_args()
     head = (f"{'seeds':>5} {'mode':>10} {'envs':>5} {'rnn':>5} {'chunk':>5} {'uavs':>4} "
             f"{'compile s':>9} "
-            f"{'steps/s':>9} {'per seed':>9} {'GFLOP/s':>8} {'of peak':>7}")
+            f"{'steps/s':>9} {'per seed':>9} {'GFLOP/s':>8} {'of peak':>7}  other")
     print(head)
     rows = []
     for case in cases(args.quick):
@@ -100,7 +103,9 @@ def main() -> None:
               f"{r['chunk_length']:>5} {r['env.num_uavs']:>4} {r['compile_s']:>9.1f} "
               f"{r['env_steps_per_s']:>9,.0f} "
               f"{r['env_steps_per_s_per_seed']:>9,.0f} {r['gflops_per_s']:>8.1f} "
-              f"{r['gflops_per_s'] / args.peak_gflops:>7.0%}", flush=True)
+              f"{r['gflops_per_s'] / args.peak_gflops:>7.0%}  "
+              f"{'shield=train ' if r['shield'] == 'train' else ''}"
+              f"{'weights=conditioned' if r['weights'] == 'conditioned' else ''}", flush=True)
     write_results(args.out, {"updates_per_chunk": args.updates, "results": rows})
 
 

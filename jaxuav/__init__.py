@@ -26,6 +26,9 @@ _EXPORTS = {  # name: (module, attribute)
     "MultiAgentEnv": ("jaxuav.env", "MultiAgentEnv"),
     "UAVEnv": ("jaxuav.env", "UAVEnv"),
     "RendezvousEnv": ("jaxuav.env", "RendezvousEnv"),
+    "WeightConditioned": ("jaxuav.env", "WeightConditioned"),
+    "Shielded": ("jaxuav.safety", "Shielded"),
+    "safety_filter": ("jaxuav.safety", "safety_filter"),
 }
 
 __all__ = ["__version__", *_EXPORTS]

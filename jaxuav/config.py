@@ -79,6 +79,30 @@ class Config:
     max_grad_norm: float = 0.5
     normalize_advantages: bool = True
 
+    # Reward weights (paper eqs. 10-13). fixed: train for env.reward_weights only. conditioned:
+    #   every episode draws its own ω (alpha, beta, gamma) from weights_distribution; actor and
+    #   critic read ω, the critic has one value per reward component, the advantage is ω·A.
+    weights: Literal["fixed", "conditioned"] = "fixed"
+    weights_distribution: Literal["dirichlet", "box"] = "dirichlet"
+    weights_concentration: float = 1.0  # Dirichlet concentration; 1.0: uniform on the simplex
+    weights_low: tuple = ()  # box: lower bounds, one per reward component
+    weights_high: tuple = ()  # box: upper bounds
+    value_head: Literal["auto", "scalar", "vector"] = "auto"  # auto: vector when conditioned
+
+    # Safety filter (jaxuav.safety). off: none; eval: the trained policy flies through it when
+    #   evaluated and exported; train: also in every training rollout (the filter is then part
+    #   of the env PPO learns in). Evaluation reports with and without it in every case.
+    shield: Literal["off", "eval", "train"] = "eval"
+    shield_braking: float = 0.5  # fraction of env.max_accel the filter counts on to brake
+    shield_ground_margin: float = 2.0  # m
+    shield_ceiling_margin: float = 1.0  # m
+    shield_obstacle_margin: float = 1.5  # m beyond obstacle radius + uav_radius
+    shield_top_margin: float = 2.0  # m above the top of an obstacle the UAV is over
+    shield_top_clearance: float = 2.0  # m
+    shield_uav_margin: float = 2.0  # m beyond env.collision_distance
+    shield_escape: float = 1.0  # 1/s, speed away per metre inside a margin
+    shield_iterations: int = 3  # projection sweeps
+
     # Host loop.
     updates_per_chunk: int = 25  # updates per compiled call between progress/log/checkpoints
     checkpoint_every: int = 100  # updates between checkpoints (and always at the end)
@@ -107,8 +131,22 @@ class Config:
         """Training sequences per update: every env's rollout cut into chunks."""
         return self.num_envs * (self.num_steps // max(self.sequence_length, 1))
 
+    @property
+    def vector_critic(self) -> bool:
+        """One value per reward component (trained on per-component returns)."""
+        return self.value_head == "vector" or (self.value_head == "auto"
+                                               and self.weights == "conditioned")
+
+    def shield_params(self):
+        """`jaxuav.safety.ShieldParams` of the shield_* keys."""
+        from jaxuav.safety import ShieldParams
+
+        return ShieldParams(**{f.name: getattr(self, f"shield_{f.name}")
+                               for f in dataclasses.fields(ShieldParams)})
+
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        """Nested dict of JSON values (tuples as lists), as config.json and checkpoints hold it."""
+        return json.loads(json.dumps(dataclasses.asdict(self)))
 
     def env_params(self) -> EnvParams:
         """EnvParams with this config's overrides (lists become tuples or arrays)."""
@@ -170,6 +208,13 @@ def _check_type(key: str, value: Any, hint: Any) -> tuple[Any, str | None]:
                 return int(value), None
             return value, f"{key}: expected an integer, got {value!r}"
         return value, None
+    if hint is tuple:
+        if not isinstance(value, (list, tuple)) or not all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) for x in value):
+            return value, f"{key}: expected a list of numbers, got {value!r}"
+        if not all(math.isfinite(x) for x in value):
+            return value, f"{key}: every entry must be a finite number, got {value!r}"
+        return tuple(float(x) for x in value), None
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             return value, f"{key}: expected a number, got {value!r}"
@@ -322,6 +367,15 @@ def validate(c: Config) -> list[str]:
     if c.num_envs >= 1 and c.num_steps >= 1 and c.total_timesteps < c.num_envs * c.num_steps:
         p.append(f"total_timesteps: {c.total_timesteps} is less than one update "
                  f"(num_envs x num_steps = {c.num_envs * c.num_steps})")
+    p += _validate_weights(c)
+    need(c.shield_iterations >= 1, f"shield_iterations: must be >= 1, got {c.shield_iterations}")
+    if c.shield != "off":
+        try:
+            env_params = c.env_params()
+        except (TypeError, ValueError):  # ill-formed env params are reported on their own
+            env_params = None
+        if env_params is not None:
+            p += c.shield_params().problems(env_params)
     e = c.env
     need(e.num_uavs >= 1, f"env.num_uavs: must be >= 1, got {e.num_uavs}")
     for key in ("num_obstacles", "num_neighbours", "num_obstacles_observed", "patch_half",
@@ -342,6 +396,25 @@ def validate(c: Config) -> list[str]:
             need(prm[key] > 0, f"env.{key}: must be > 0, got {prm[key]}")
     if "wind_std" in prm:
         need(prm["wind_std"] >= 0, f"env.wind_std: must be >= 0, got {prm['wind_std']}")
+    return p
+
+
+NUM_REWARD_COMPONENTS = 3  # UAVEnv's (time, safety, coverage)
+
+
+def _validate_weights(c: Config) -> list[str]:
+    p = []
+    if c.weights_concentration <= 0:
+        p.append(f"weights_concentration: must be > 0, got {c.weights_concentration}")
+    if c.weights == "conditioned" and c.weights_distribution == "box":
+        r = NUM_REWARD_COMPONENTS
+        low, high = c.weights_low, c.weights_high
+        if len(low) != r or len(high) != r:
+            p.append(f"weights_low, weights_high: the box needs {r} lower and {r} upper bounds "
+                     f"(time, safety, coverage), got {list(low)} and {list(high)}")
+        elif not all(0 <= a <= b for a, b in zip(low, high)) or not any(b > 0 for b in high):
+            p.append(f"weights_low, weights_high: need 0 <= low <= high and some high > 0, got "
+                     f"{list(low)} and {list(high)}")
     return p
 
 

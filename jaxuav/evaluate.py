@@ -22,8 +22,10 @@ from jaxuav import rundir
 from jaxuav.baselines import random_policy, reference_policy
 from jaxuav.config import ConfigError, override
 from jaxuav.evaluation import rollout_episode, rollout_stats
+from jaxuav.evaluation.summary import mean_ci, summarise
 from jaxuav.policy import Policy, PolicyLoadError
 from jaxuav.registry import make_env
+from jaxuav.safety import shield_rates
 
 SHAPE_KEYS = ("fc_size", "rnn_size", "rnn", "cell", "critic", "activation",
               "env.num_neighbours", "env.num_obstacles_observed", "env.patch_half",
@@ -35,7 +37,9 @@ class EvaluationReport:
     """What `evaluate` measured; `to_dict()` is RUN_DIR/eval/metrics.json.
 
     results: {policy name: {metric: {"mean", "ci95": [lo, hi]} or a number}} for policy_mean,
-    policy_stochastic, reference and random, all flown on the same scenarios.
+    policy_mean_shielded (through the safety filter), policy_stochastic, reference,
+    reference_shielded and random, all flown on the same scenarios; shielded rows also hold
+    "shield": the filter's intervention rate, mean action change and causes.
     """
 
     run_dir: str
@@ -49,56 +53,28 @@ class EvaluationReport:
     trained_num_uavs: int
     overrides: list
     results: dict
+    weights: list  # the reward weights (alpha, beta, gamma) every policy's return is weighted by
+    trained_weights: str  # "fixed" or "conditioned"
+    shield: str  # the run's shield setting ("off", "eval", "train")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
 
-def mean_ci(x: np.ndarray) -> dict:
-    """Mean and 95% normal-approximation confidence interval over episodes."""
-    x = np.asarray(x, np.float64)
-    half = 1.96 * x.std(ddof=1) / np.sqrt(len(x)) if len(x) > 1 else 0.0
-    return {"mean": float(x.mean()), "ci95": [float(x.mean() - half), float(x.mean() + half)]}
-
-
-def summarise(stats: dict, num_uavs: int, dt: float) -> dict:
-    """Means and CIs over episodes of `rollout_stats` on a UAVEnv."""
-    arrival = np.where(stats["arrival_step"] >= 0, stats["arrival_step"] * dt, np.nan)
-    arrived_any = np.isfinite(arrival).any(-1)
-    finite_sep = np.where(np.isfinite(stats["min_separation"]), stats["min_separation"], np.nan)
-    causes = {c: stats[f"crash_{c}"] / num_uavs for c in ("ground", "obstacle", "uav")}
-    still = 1.0 - stats["arrivals"] - stats["crashes"]
-    return {
-        "return": mean_ci(stats["return"]),
-        "r_time": mean_ci(stats["components"][:, 0]),
-        "r_safety": mean_ci(stats["components"][:, 1]),
-        "r_coverage": mean_ci(stats["components"][:, 2]),
-        "success_rate": mean_ci(stats["arrivals"]),
-        "team_success_rate": mean_ci(stats["success"]),
-        "crash_rate": mean_ci(stats["crashes"]),
-        **{f"crash_rate_{c}": mean_ci(rate) for c, rate in causes.items()},
-        "still_flying_rate": mean_ci(still),
-        "coverage": mean_ci(stats["coverage"]),
-        "episode_length": mean_ci(stats["length"]),
-        "path_length_m": mean_ci(stats["path_length"].mean(-1)),
-        "time_to_target_s": mean_ci(np.nanmean(arrival[arrived_any], -1))
-        if arrived_any.any() else None,
-        "geofence_contacts": mean_ci(stats["fence_contacts"]),
-        "min_separation_m": float(np.nanmin(finite_sep)) if np.isfinite(finite_sep).any()
-        else None,
-        "episodes": int(len(stats["return"])),
-    }
-
-
 def evaluate(run_dir: str | Path, episodes: int = 1000, step: int | None = None,
              num_uavs: int | None = None, overrides: list[str] = (), seed: int = 1000,
-             pictures: bool = True, seed_index: int = 0, out: str | Path | None = None
-             ) -> EvaluationReport:
+             pictures: bool = True, seed_index: int = 0, out: str | Path | None = None,
+             weights=None) -> EvaluationReport:
     """Evaluate trained seed `seed_index` of the run and write `out`, by default RUN_DIR/eval/
-    (for index 0) or RUN_DIR/eval_seed<index>/."""
+    (for index 0) or RUN_DIR/eval_seed<index>/.
+
+    weights: the ω (alpha, beta, gamma) to fly a weight-conditioned policy for (text
+    "0.2,0.3,0.5" or a sequence; scaled to sum to 1 with a notice); every policy's return is
+    weighted by it. A fixed-weight policy refuses any ω but its own."""
     run_dir = Path(run_dir)
     policy = Policy.load(run_dir, seed_index, step)
     config = policy.config
+    omega = policy.weights(weights)
     changed = list(overrides) + ([f"env.num_uavs={num_uavs}"] if num_uavs else [])
     refused = [o.split("=")[0] for o in changed if o.split("=")[0] in SHAPE_KEYS]
     if refused:
@@ -107,20 +83,25 @@ def evaluate(run_dir: str | Path, episodes: int = 1000, step: int | None = None,
     if changed:
         config = override(config, changed)
     env = make_env(config)
-    params = config.env_params()
+    params = policy.env_params_for(config.env_params(), omega)
     n = config.env.num_uavs
     hidden = policy.init_hidden(n)
     key = jax.random.key(seed)
-    policies = {
-        "policy_mean": (policy.rollout_fn(deterministic=True), hidden),
-        "policy_stochastic": (policy.rollout_fn(deterministic=False), hidden),
-        "reference": (reference_policy(env, params), None),
-        "random": (random_policy(env.action_size), None),
+    shielded = policy.shielded_env(env)
+    policies = {  # name: (policy_fn, initial carry, env it flies in)
+        "policy_mean": (policy.rollout_fn(True, omega), hidden, env),
+        "policy_mean_shielded": (policy.rollout_fn(True, omega), hidden, shielded),
+        "policy_stochastic": (policy.rollout_fn(False, omega), hidden, env),
+        "reference": (reference_policy(env, params), None, env),
+        "reference_shielded": (reference_policy(env, params), None, shielded),
+        "random": (random_policy(env.action_size), None, env),
     }
     results, returns = {}, {}
-    for name, (fn, carry) in policies.items():
-        stats = rollout_stats(env, fn, key, episodes, params, init_carry=carry)
+    for name, (fn, carry, flown) in policies.items():
+        stats = rollout_stats(flown, fn, key, episodes, params, init_carry=carry)
         results[name] = summarise(stats, n, float(params.dt))
+        if flown is shielded:
+            results[name]["shield"] = shield_rates(stats)
         returns[name] = np.asarray(stats["return"])
     # Every policy flew the same scenarios (same key), so the return difference to the
     # reference controller can be compared episode by episode: a much tighter interval than
@@ -133,10 +114,15 @@ def evaluate(run_dir: str | Path, episodes: int = 1000, step: int | None = None,
         run_dir=str(run_dir), checkpoint=policy.step, episodes=episodes, seed=seed,
         seed_index=seed_index, trained_seed=config.seed + seed_index, out=str(out),
         num_uavs=n, trained_num_uavs=policy.config.env.num_uavs, overrides=changed,
-        results=results)
+        results=results, weights=np.asarray(params.reward_weights).tolist(),
+        trained_weights=config.weights, shield=config.shield)
     rundir.write_json(out / "metrics.json", report.to_dict())
-    if pictures:
-        _pictures(env, params, policies["policy_mean"], out, seed)
+    if pictures:  # the policy as it is meant to fly: through the filter unless shield=off
+        name = "policy_mean" if config.shield == "off" else "policy_mean_shielded"
+        fn, carry, flown = policies[name]
+        _pictures(flown, params, (fn, carry), out, seed,
+                  "learned policy (mean action" + (")" if config.shield == "off"
+                                                   else ", through the safety filter)"))
     return report
 
 
@@ -144,7 +130,7 @@ def eval_dir(run_dir: Path, seed_index: int) -> Path:
     return run_dir / ("eval" if seed_index == 0 else f"eval_seed{seed_index}")
 
 
-def _pictures(env, params, policy, out: Path, seed: int, count: int = 3) -> None:
+def _pictures(env, params, policy, out: Path, seed: int, label: str, count: int = 3) -> None:
     """trajectories*.png, episode_0.gif, waypoints/episode_*.csv and replay.html (all
     `count` episodes in one interactive 3D page)."""
     from jaxuav.plotting import animate_episode, plot_episode
@@ -157,7 +143,7 @@ def _pictures(env, params, policy, out: Path, seed: int, count: int = 3) -> None
         traj, state = rollout_episode(env, fn, jax.random.key(seed + k), params,
                                       init_carry=carry)
         arrived, crashed = int(np.sum(state.arrived)), int(np.sum(state.crashed))
-        title = (f"learned policy (mean action), episode {k}: {arrived}/{env.num_uavs} arrived, "
+        title = (f"{label}, episode {k}: {arrived}/{env.num_uavs} arrived, "
                  f"{crashed} crashed, coverage {float(np.mean(state.covered)):.0%}")
         name = "trajectories.png" if k == 0 else f"trajectories_{k}.png"
         plot_episode(traj, state, params, out / name, title=title)
@@ -166,7 +152,7 @@ def _pictures(env, params, policy, out: Path, seed: int, count: int = 3) -> None
             animate_episode(traj, state, params, out / "episode_0.gif")
         episodes.append((traj, state, f"episode {k}"))
     write_replay_html(episodes, params, out / "replay.html",
-                      title="learned policy (mean action)")
+                      title=label)
 
 
 def write_waypoints(traj: dict, params, path: Path) -> None:
@@ -186,18 +172,19 @@ def write_waypoints(traj: dict, params, path: Path) -> None:
 
 
 def format_table(report: EvaluationReport) -> str:
-    rows = [f"{'policy':<18} {'at target':>10} {'team':>6} {'crashed':>8} {'coverage':>9} "
-            f"{'return':>16} {'vs reference':>16} {'length':>7}"]
+    rows = [f"{'policy':<21} {'at target':>10} {'team':>6} {'crashed':>8} {'coverage':>9} "
+            f"{'return':>16} {'vs reference':>16} {'length':>7} {'filtered':>8}"]
     for name, r in report.results.items():
         ret = r["return"]
         half = (ret["ci95"][1] - ret["ci95"][0]) / 2
         diff = r["return_minus_reference"]
         diff_half = (diff["ci95"][1] - diff["ci95"][0]) / 2
-        rows.append(f"{name:<18} {r['success_rate']['mean']:>10.1%} "
+        filtered = f"{r['shield']['intervention_rate']:>8.1%}" if "shield" in r else ""
+        rows.append(f"{name:<21} {r['success_rate']['mean']:>10.1%} "
                     f"{r['team_success_rate']['mean']:>6.1%} {r['crash_rate']['mean']:>8.1%} "
                     f"{r['coverage']['mean']:>9.1%} {ret['mean']:>+9.3f} ± {half:.3f} "
                     f"{diff['mean']:>+9.3f} ± {diff_half:.3f} "
-                    f"{r['episode_length']['mean']:>7.1f}")
+                    f"{r['episode_length']['mean']:>7.1f} {filtered}")
     return "\n".join(rows)
 
 
@@ -214,20 +201,45 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", help="output directory (default: RUN_DIR/eval, or "
                                    "RUN_DIR/eval_seed<I> for --seed-index I)")
     ap.add_argument("--no-pictures", action="store_true")
+    ap.add_argument("--weights", help="reward weights alpha,beta,gamma to fly a "
+                                      "weights=conditioned policy for, e.g. 0.2,0.3,0.5")
+    ap.add_argument("--weights-grid", metavar="K|LIST",
+                    help="Pareto front of a conditioned policy: K points per simplex edge "
+                         "(e.g. 5), or weight vectors 'a,b,c;d,e,f'; writes OUT/pareto/")
+    ap.add_argument("--compare", nargs="+", default=[], metavar="RUN_DIR",
+                    help="with --weights-grid: fixed-weight runs to put on the same front")
     ap.add_argument("overrides", nargs="*", help="env.key=value changes, recorded in metrics")
     args = ap.parse_intermixed_args(argv)
     try:
+        if args.weights_grid is not None:
+            return _front(args)
         report = evaluate(args.run_dir, args.episodes, args.checkpoint, args.num_uavs,
                            args.overrides, args.seed, not args.no_pictures, args.seed_index,
-                           args.out)
-    except (PolicyLoadError, ConfigError) as err:
+                           args.out, args.weights)
+    except (PolicyLoadError, ConfigError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(f"{report.episodes} episodes, {report.num_uavs} UAVs (trained with "
           f"{report.trained_num_uavs}), checkpoint {report.checkpoint}, trained seed "
-          f"{report.trained_seed}")
+          f"{report.trained_seed}, reward weights {report.weights} ({report.trained_weights} "
+          f"weights in training)")
     print(format_table(report))
     print(f"wrote {report.out}")
+    return 0
+
+
+def _front(args) -> int:
+    from jaxuav.evaluation.front import evaluate_front, format_front, parse_grid
+
+    if args.overrides or args.num_uavs or args.weights:
+        raise ValueError("--weights-grid: evaluates the run as trained; leave out --weights, "
+                         "--num-uavs and env overrides")
+    out = Path(args.out) if args.out else eval_dir(Path(args.run_dir), args.seed_index)
+    front = evaluate_front(args.run_dir, parse_grid(args.weights_grid), args.episodes,
+                           args.seed, args.compare, out / "pareto", args.checkpoint,
+                           args.seed_index)
+    print(format_front(front))
+    print(f"wrote {out / 'pareto'}")
     return 0
 
 

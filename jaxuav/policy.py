@@ -5,6 +5,10 @@
     action, hidden = policy.act(obs, hidden, starts)    # obs (N, O), starts (N,) bool
     stats = policy.rollout(env, params, key, episodes=100)
 
+A policy trained with `weights="conditioned"` takes the reward weights ω (α, β, γ) it should
+fly for as an argument, as data: `policy.act(obs, hidden, starts, weights=[0.2, 0.3, 0.5])`,
+`policy.rollout_fn(weights=...)`; changing ω never recompiles.
+
 `act` runs one jitted function of plain arrays: it needs nothing from the trainer at run time,
 so it can drive an autopilot loop from plain Python. Every evaluation path (`evaluate`, the
 notebook, the latency benchmark) flies policies through this object.
@@ -18,10 +22,13 @@ from typing import Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.tree_util import Partial
 
 from jaxuav import checkpoint
 from jaxuav.config import Config, from_dict
+from jaxuav.env.conditioning import check_weights
+from jaxuav.env.obs_layout import ObsLayout
 from jaxuav.evaluation import rollout_episode, rollout_stats
 from jaxuav.mappo.agent import make_agent
 from jaxuav.networks import initial_hidden
@@ -36,10 +43,39 @@ class Policy:
     """The actor of one trained seed: its config, parameters and where they came from."""
 
     def __init__(self, config: Config, params: dict, action_size: int, step: int | None = None,
-                 run_dir: Path | None = None, seed_index: int = 0):
+                 run_dir: Path | None = None, seed_index: int = 0, num_rewards: int = 3):
         self.config, self.params, self.action_size = config, params, action_size
         self.step, self.run_dir, self.seed_index = step, run_dir, seed_index
-        self._arch = _Architecture.of(config, action_size)
+        self.num_rewards = num_rewards
+        self._filter_args = None  # (env params, shield params), made on first use
+        self._arch = _Architecture.of(config, action_size, num_rewards)
+
+    @property
+    def conditioned(self) -> bool:
+        """Trained for any reward weights (weights="conditioned"): ω is an input."""
+        return self.config.weights == "conditioned"
+
+    def weights(self, values=None) -> jax.Array:
+        """The ω this policy flies for, (R,) float32. Conditioned: `values` checked and
+        scaled to sum to 1 (with a printed notice when scaled); None gives the run's
+        env.reward_weights scaled to sum to 1. Fixed: the trained env.reward_weights, and any
+        other ω is refused."""
+        trained = np.asarray(self.config.env_params().reward_weights, np.float32)
+        if values is None:
+            return jnp.asarray(trained / trained.sum() if self.conditioned else trained)
+        if isinstance(values, jax.Array) and self.conditioned:
+            return values  # already checked (e.g. from a weight grid): keep it traced
+        w, notice = check_weights(values, self.num_rewards)
+        if not self.conditioned:
+            if not np.allclose(w, trained / trained.sum()):
+                raise ValueError(f"--weights: this policy was trained for the fixed weights "
+                                 f"{trained.tolist()} (weights=\"fixed\"); flying it for "
+                                 f"other weights needs a run trained with "
+                                 f"weights=conditioned")
+            return jnp.asarray(trained)
+        if notice:
+            print(f"notice: {notice}")
+        return jnp.asarray(w)
 
     @classmethod
     def load(cls, run_dir: str | Path, seed_index: int = 0, step: int | None = None
@@ -47,47 +83,100 @@ class Policy:
         """Seed `seed_index` of a run, from checkpoint `step` (default: the latest readable
         one, with a warning for each damaged one above it)."""
         config, params, step = load_policy(run_dir, step, seed_index)
-        return cls(config, params, make_env(config).action_size, step, Path(run_dir),
-                   seed_index)
+        env = make_env(config)
+        return cls(config, params, env.action_size, step, Path(run_dir), seed_index,
+                   len(env.reward_components))
 
     def init_hidden(self, num_agents: int) -> tuple:
         """The actor's hidden state at an episode start, one row per agent."""
         return initial_hidden(self._arch.cell, num_agents, self.config.rnn_size)
 
     def act(self, obs: jax.Array, hidden: tuple, starts: jax.Array, key: jax.Array | None = None,
-            deterministic: bool = True) -> tuple[jax.Array, tuple]:
-        """obs (N, O), starts (N,) bool (their hidden state is reset first) -> (action
-        (N, A) in [-1, 1], new hidden). deterministic: the Gaussian's mean; else pass a key."""
+            deterministic: bool = True, weights=None, shielded: bool | None = None
+            ) -> tuple[jax.Array, tuple]:
+        """obs (N, O) as the env gives it, starts (N,) bool (their hidden state is reset
+        first) -> (action (N, A) in [-1, 1], new hidden). deterministic: the Gaussian's mean;
+        else pass a key. weights: the ω (R,) to fly for (see `weights`). shielded: pass the
+        action through the safety filter (`jaxuav.safety`; default: unless the run's shield
+        is "off")."""
         if not deterministic and key is None:
             raise ValueError("Policy.act: deterministic=False samples, so it needs a key")
         fn = _step_function(self._arch, deterministic)
-        return fn(self.params, key if key is not None else jax.random.key(0), obs, hidden,
-                  starts)
+        action, hidden = fn(self.params, self._input_weights(weights),
+                            key if key is not None else jax.random.key(0), obs, hidden, starts)
+        if self.config.shield != "off" if shielded is None else shielded:
+            action = self.filter(obs, action)
+        return action, hidden
 
-    def rollout_fn(self, deterministic: bool = True) -> Partial:
+    def filter(self, obs: jax.Array, action: jax.Array) -> jax.Array:
+        """The safety filter with the run's shield_* settings: obs (N, O), action (N, 3) ->
+        the safe action (N, 3)."""
+        from jaxuav.safety import safety_filter
+
+        c = self.config
+        layout = ObsLayout(c.env.num_neighbours, c.env.num_obstacles_observed,
+                           c.env.patch_half, c.env.num_rays)
+        if self._filter_args is None:
+            self._filter_args = (c.env_params(), c.shield_params())
+        return _jitted(safety_filter, "layout")(obs, action, *self._filter_args,
+                                                layout=layout)[0]
+
+    def rollout_fn(self, deterministic: bool = True, weights=None) -> Partial:
         """policy_fn(key, obs, hidden, done) -> (action, hidden) for `rollout_stats`; the
-        parameters are traced, so new weights of the same networks do not recompile."""
-        return Partial(_step_function(self._arch, deterministic), self.params)
+        parameters and ω are traced, so new values of either do not recompile."""
+        return Partial(_step_function(self._arch, deterministic), self.params,
+                       self._input_weights(weights))
 
-    def rollout(self, env, params, key: jax.Array, episodes: int, deterministic: bool = True
-                ) -> dict:
-        """Per-episode statistics of `episodes` episodes (see `rollout_stats`)."""
-        return rollout_stats(env, self.rollout_fn(deterministic), key, episodes, params,
+    def rollout(self, env, params, key: jax.Array, episodes: int, deterministic: bool = True,
+                weights=None, shielded: bool | None = None) -> dict:
+        """Per-episode statistics of `episodes` episodes (see `rollout_stats`); the env's
+        reward is weighted by the same ω the policy flies for, and the actions pass through
+        the safety filter when shielded (default: unless the run's shield is "off")."""
+        w = self.weights(weights)
+        return rollout_stats(self._flown(env, shielded), self.rollout_fn(deterministic, w), key,
+                             episodes, self.env_params_for(params, w),
                              init_carry=self.init_hidden(env.num_agents))
 
-    def episode(self, env, params, key: jax.Array, deterministic: bool = True):
+    def episode(self, env, params, key: jax.Array, deterministic: bool = True, weights=None,
+                shielded: bool | None = None):
         """One recorded episode (traj, final state) for pictures (see `rollout_episode`)."""
-        return rollout_episode(env, self.rollout_fn(deterministic), key, params,
+        w = self.weights(weights)
+        return rollout_episode(self._flown(env, shielded), self.rollout_fn(deterministic, w),
+                               key, self.env_params_for(params, w),
                                init_carry=self.init_hidden(env.num_agents))
+
+    def shielded_env(self, env):
+        """env with the run's safety filter in front of its actions (`jaxuav.safety`)."""
+        from jaxuav.safety import Shielded
+
+        return Shielded(env, self.config.shield_params())
+
+    def _flown(self, env, shielded: bool | None):
+        on = self.config.shield != "off" if shielded is None else shielded
+        return self.shielded_env(env) if on else env
+
+    def env_params_for(self, params, weights: jax.Array):
+        """params with the reward weighted by the ω a conditioned policy flies for (a fixed
+        policy's params are left as given)."""
+        return params.replace(reward_weights=weights) if self.conditioned else params
+
+    def _input_weights(self, weights) -> jax.Array:
+        """What the actor reads besides obs: ω for a conditioned policy, (0,) otherwise."""
+        if not self.conditioned:
+            if weights is not None:
+                self.weights(weights)  # refuses an ω other than the trained one
+            return jnp.zeros((0,), jnp.float32)
+        return self.weights(weights)
 
 
 class _Architecture(tuple):
     """What the actor's function depends on (hashable): one compiled act per architecture."""
 
     @classmethod
-    def of(cls, config: Config, action_size: int) -> "_Architecture":
+    def of(cls, config: Config, action_size: int, num_rewards: int) -> "_Architecture":
+        num_weights = num_rewards if config.weights == "conditioned" else 0
         return cls((config.rnn, config.cell, config.fc_size, config.rnn_size, config.activation,
-                    config.init_log_std, action_size))
+                    config.init_log_std, action_size, num_weights))
 
     @property
     def cell(self) -> str | None:
@@ -96,18 +185,26 @@ class _Architecture(tuple):
 
 @functools.lru_cache(maxsize=None)
 def _step_function(arch: _Architecture, deterministic: bool) -> Callable:
-    rnn, cell, fc_size, rnn_size, activation, init_log_std, action_size = arch
+    rnn, cell, fc_size, rnn_size, activation, init_log_std, action_size, num_weights = arch
     config = Config(rnn=rnn, cell=cell, fc_size=fc_size, rnn_size=rnn_size,
                     activation=activation, init_log_std=init_log_std)
     actor = make_agent(config, 1, action_size).actor
 
     @jax.jit
-    def step(params, key, obs, hidden, starts):
+    def step(params, weights, key, obs, hidden, starts):
+        if num_weights:  # the conditioned actor reads ω after the observation, as in training
+            obs = jnp.concatenate([obs, jnp.broadcast_to(weights, (obs.shape[0], num_weights))],
+                                  axis=-1)
         dist, hidden = actor.apply(params, hidden, obs[None], starts[None])
         action = dist.mode() if deterministic else dist.sample(seed=key)
         return jnp.clip(action[0], -1.0, 1.0), hidden
 
     return step
+
+
+@functools.lru_cache(maxsize=None)
+def _jitted(fn: Callable, static: str) -> Callable:
+    return jax.jit(fn, static_argnames=(static,))
 
 
 def load_policy(run_dir: str | Path, step: int | None = None, seed_index: int = 0

@@ -277,7 +277,9 @@ class TrainingRun:
         print(f"training {config.num_seeds} seed(s) x {total} updates "
               f"({total * config.env_steps_per_update:,} env steps per seed), "
               f"{config.env.num_uavs} UAVs, critic={config.critic}, "
-              f"rnn={config.rnn}/{config.cell}, seeds by {self.mode} on "
+              f"rnn={config.rnn}/{config.cell}, "
+              f"{'weights conditioned' if config.weights == 'conditioned' else 'fixed weights'}"
+              f", seeds by {self.mode} on "
               f"{jax.devices()[0].platform}; run dir {self.run_dir}", flush=True)
         bar = _progress(total, self.done_updates, progress)
         start = time.perf_counter()

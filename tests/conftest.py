@@ -60,6 +60,17 @@ def final_arrays(run_dir: Path, step: int) -> dict[str, np.ndarray]:
     return {k: np.asarray(v) for k, v in arrays.items()}
 
 
+def train_in_one_program(config, seed: int = 0):
+    """(final RunnerState, metrics stacked over updates) of one seed, trained in one call."""
+    import jax
+
+    from jaxuav.mappo.trainer import Trainer
+
+    trainer = Trainer(config)
+    return jax.jit(trainer.run, static_argnums=1)(trainer.init(jax.random.key(seed)),
+                                                  config.num_updates)
+
+
 class Result:
     def __init__(self, code: int, out: str, err: str):
         self.returncode, self.stdout, self.stderr = code, out, err

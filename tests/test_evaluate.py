@@ -42,7 +42,12 @@ def test_evaluate_writes_artefacts_with_consistent_metrics(run_dir, cli):
     header = (out / "waypoints" / "episode_0.csv").read_text().splitlines()[0]
     assert header.startswith("t_s,uav,x_m,y_m,z_m,vx_mps")
     assert metrics["overrides"] == ["env.wind_std=0.0"]
-    assert set(metrics["results"]) == {"policy_mean", "policy_stochastic", "reference", "random"}
+    assert set(metrics["results"]) == {"policy_mean", "policy_mean_shielded",
+                                       "policy_stochastic", "reference", "reference_shielded",
+                                       "random"}
+    for name in ("policy_mean_shielded", "reference_shielded"):  # the safety filter's share
+        shield = metrics["results"][name]["shield"]
+        assert 0 <= shield["intervention_rate"] <= 1 and shield["mean_change"] >= 0
     for name, r in metrics["results"].items():
         total = (r["success_rate"]["mean"] + r["crash_rate"]["mean"]
                  + r["still_flying_rate"]["mean"])
@@ -122,16 +127,22 @@ def test_policy_object_acts_as_the_trainers_policy(run_dir):
                            starts[:, None])
     hidden = policy.init_hidden(n)
     for t in range(3):
+        raw, _ = policy.act(obs[t], hidden, jnp.full((n,), starts[t]), shielded=False)
         action, hidden = policy.act(obs[t], hidden, jnp.full((n,), starts[t]))
-        np.testing.assert_allclose(np.asarray(action),
+        np.testing.assert_allclose(np.asarray(raw),
                                    np.clip(np.asarray(dist.mode()[t, 0]), -1, 1), atol=1e-5)
+        # shield="eval" (the default): the exported policy flies through the safety filter.
+        np.testing.assert_allclose(np.asarray(action),
+                                   np.asarray(policy.filter(obs[t], raw)), atol=1e-6)
     with pytest.raises(ValueError, match="needs a key"):
         policy.act(obs[0], hidden, starts[:1].repeat(n), deterministic=False)
     # A rollout through the object is the one evaluation reports for the mean action.
-    stats = policy.rollout(env, config.env_params(), jax.random.key(5), episodes=EPISODES)
     report = evaluate(run_dir, episodes=EPISODES, seed=5, pictures=False)
-    assert float(np.mean(stats["return"])) == pytest.approx(
-        report.results["policy_mean"]["return"]["mean"], abs=1e-6)
+    for shielded, name in ((False, "policy_mean"), (None, "policy_mean_shielded")):
+        stats = policy.rollout(env, config.env_params(), jax.random.key(5), EPISODES,
+                               shielded=shielded)
+        assert float(np.mean(stats["return"])) == pytest.approx(
+            report.results[name]["return"]["mean"], abs=1e-6)
 
 
 def test_each_seed_of_a_multi_seed_run_can_be_evaluated(tmp_path):

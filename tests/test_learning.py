@@ -1,14 +1,15 @@
 """A short run on an easy scenario (2 UAVs, no obstacles) learns: it ends far above a random
-policy's success and return. About a minute on 2 CPU cores."""
+policy's success and return; so does one with the safety filter in the loop. About a minute
+each on 2 CPU cores."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from conftest import train_in_one_program
 from jaxuav.config import load
 from jaxuav.env import AutoResetWrapper
-from jaxuav.mappo.trainer import Trainer
 from jaxuav.registry import make_env
 
 EASY = ["total_timesteps=128000", "num_envs=16", "num_steps=100", "env.max_steps=100",
@@ -46,9 +47,7 @@ def random_policy_stats(config, num_envs=64):
 @pytest.mark.slow
 def test_short_run_learns_to_reach_targets():
     config = load(None, EASY)
-    trainer = Trainer(config)
-    _, metrics = jax.jit(trainer.run, static_argnums=1)(trainer.init(jax.random.key(0)),
-                                                        config.num_updates)
+    _, metrics = train_in_one_program(config)
     success = np.asarray(metrics["success_rate"])
     returns = np.asarray(metrics["return"])
     random_return, random_success = random_policy_stats(config)
@@ -57,3 +56,13 @@ def test_short_run_learns_to_reach_targets():
     assert final_success > 0.6, f"final success {final_success:.2f}"
     assert final_return > random_return + 1.0, (final_return, random_return)
     assert final_success > success[:5].mean() + 0.5
+
+
+@pytest.mark.slow
+def test_short_run_with_the_safety_filter_in_training_learns():
+    config = load(None, EASY + ["shield=train"])
+    _, metrics = train_in_one_program(config)
+    success, crashes = np.asarray(metrics["success_rate"]), np.asarray(metrics["crash_rate"])
+    assert success[-5:].mean() > 0.6, success[-5:]
+    assert crashes.max() < 0.05  # the filter keeps even the untrained policy from crashing
+    assert float(np.asarray(metrics["shield_rate"]).max()) > 0  # and it did act

@@ -27,6 +27,11 @@ class Agent(NamedTuple):
     rnn_size: int
     centralised: bool
     num_agents: int
+    num_values: int = 0  # 0: scalar critic; R: one value per reward component
+
+    @property
+    def vector_critic(self) -> bool:
+        return self.num_values > 0
 
     @property
     def critic_per_env(self) -> int:
@@ -62,12 +67,13 @@ class Agent(NamedTuple):
         return _reshape_dist(dist, (t, e, n)), hidden
 
     def value(self, params: dict, hidden: tuple, critic_obs: jax.Array, starts: jax.Array):
-        """critic_obs (T, E, K, C), starts (T, E) -> (values (T, E, K), new hidden)."""
+        """critic_obs (T, E, K, C), starts (T, E) -> (values (T, E, K), or (T, E, K, R) for
+        the vector critic, new hidden)."""
         t, e, k = critic_obs.shape[:3]
         resets = jnp.repeat(starts, k, axis=1)
         v, hidden = self.critic.apply(params["critic"], hidden,
                                       critic_obs.reshape(t, e * k, -1), resets)
-        return v.reshape(t, e, k), hidden
+        return v.reshape(t, e, k, *v.shape[2:]), hidden
 
 
 def _reshape_dist(dist: Any, lead: tuple) -> distrax.MultivariateNormalDiag:
@@ -76,13 +82,17 @@ def _reshape_dist(dist: Any, lead: tuple) -> distrax.MultivariateNormalDiag:
     return distrax.MultivariateNormalDiag(mean, scale)
 
 
-def make_agent(config: Config, num_agents: int, action_size: int) -> Agent:
-    """The networks of `config` for an env with `num_agents` agents of `action_size` actions."""
+def make_agent(config: Config, num_agents: int, action_size: int, num_rewards: int = 1
+               ) -> Agent:
+    """The networks of `config` for an env with `num_agents` agents of `action_size` actions
+    and `num_rewards` reward components (the vector critic's outputs)."""
     actor_cell = config.cell if config.rnn in ("both", "actor") else None
     critic_cell = config.cell if config.rnn in ("both", "critic") else None
+    num_values = num_rewards if config.vector_critic else 0
     common = dict(fc_size=config.fc_size, rnn_size=config.rnn_size, activation=config.activation)
     return Agent(
         actor=Actor(action_size=action_size, cell=actor_cell, init_log_std=config.init_log_std, **common),
-        critic=Critic(cell=critic_cell, **common),
+        critic=Critic(cell=critic_cell, num_values=num_values, **common),
         actor_cell=actor_cell, critic_cell=critic_cell, rnn_size=config.rnn_size,
-        centralised=config.critic == "centralised", num_agents=num_agents)
+        centralised=config.critic == "centralised", num_agents=num_agents,
+        num_values=num_values)

@@ -32,21 +32,22 @@ class Transition(NamedTuple):
     active: jax.Array  # (E, N) bool, UAV flying at obs (its action matters)
     action: jax.Array  # (E, N, A)
     log_prob: jax.Array  # (E, N)
-    value: jax.Array  # (E, K)
+    value: jax.Array  # (E, K), or (E, K, R) for the vector critic
     reward: jax.Array  # (E,) team reward
     terminated: jax.Array  # (E,) bool
     episode_end: jax.Array  # (E,) bool, terminated or truncated
     truncated: jax.Array  # (E,) bool
-    final_value: jax.Array  # (E, K), V(final observation), used where truncated
+    final_value: jax.Array  # like value: V(final observation), used where truncated
     hidden_actor: tuple  # each (E, N, H): actor state before this step (before its reset)
     hidden_critic: tuple  # each (E, K, H): critic state before this step
-    info: dict  # episode statistics and reward components, for logging
+    info: dict  # episode statistics, reward components (E, R) (and the episode's
+    #             reward_weights (E, R) under weight conditioning)
 
 
 def rollout(agent: Agent, env, params: dict, env_params, carry: EnvCarry, key: jax.Array,
             num_steps: int) -> tuple[EnvCarry, Transition, jax.Array]:
     """Run num_steps; returns the new carry, transitions (T, E, ...) and the value of the
-    observation after the last step, (E, K), for bootstrapping."""
+    observation after the last step, (E, K) (or (E, K, R)), for bootstrapping."""
     num_envs = carry.obs.shape[0]
     step_env = jax.vmap(env.step, (0, 0, 0, None))
 
@@ -81,7 +82,9 @@ def rollout(agent: Agent, env, params: dict, env_params, carry: EnvCarry, key: j
             hidden_actor=_per_env(carry.hidden_actor, num_envs),
             hidden_critic=_per_env(carry.hidden_critic, num_envs),
             info={"episode_done": episode_end, "episode": info["episode"],
-                  "reward_components": info["reward_components"][:, 0]})
+                  "reward_components": info["reward_components"][:, 0],
+                  **({"reward_weights": info["reward_weights"]}
+                     if "reward_weights" in info else {})})
         carry = EnvCarry(env_state=env_state, obs=obs, critic_obs=critic_obs,
                          starts=episode_end, hidden_actor=hidden_actor,
                          hidden_critic=hidden_critic)

@@ -18,7 +18,8 @@ import optax
 from flax import struct
 
 from jaxuav.config import Config, ConfigError
-from jaxuav.env import AutoResetWrapper
+from jaxuav.env import AutoResetWrapper, UAVEnv
+from jaxuav.env.conditioning import WeightConditioned, WeightDistribution
 from jaxuav.mappo.agent import Agent, make_agent
 from jaxuav.mappo.rollout import EnvCarry, rollout
 from jaxuav.mappo.update import make_batch, ppo_update
@@ -54,7 +55,12 @@ class Trainer:
     def __init__(self, config: Config, env=None, env_params=None):
         """env: any env of the contract in `jaxuav.env.protocol` (default: the config's UAV
         scenario, with its params); env_params: its params (default: env.default_params).
-        With an env of your own, the config's `env.*` keys are not used."""
+        With an env of your own, the config's `env.*` keys are not used. With
+        `shield="train"` the env is wrapped in `jaxuav.safety.Shielded`: the policy's sampled
+        action (stored with its log-probability) is what the filter corrects, so the filter is
+        part of the environment PPO learns in and the PPO ratio stays exact. With
+        `weights="conditioned"` it is wrapped in `WeightConditioned`: every episode draws its
+        own reward weights, which the agents observe."""
         self.config = config
         if env is None:
             env, env_params = make_env(config), config.env_params()
@@ -62,10 +68,20 @@ class Trainer:
             raise ConfigError([f"env.{k}: set in the config, but an env of your own was passed; "
                                f"pass its params as env_params instead"
                                for k in config.env.params])
-        self.raw_env = env
+        if config.shield == "train":  # the filter is part of the env the policy learns in
+            from jaxuav.safety import Shielded
+
+            if not isinstance(env, UAVEnv):
+                raise ConfigError([f"shield: 'train' filters UAVEnv actions; "
+                                   f"{type(env).__name__} is not one"])
+            env = Shielded(env, config.shield_params())
+        if config.weights == "conditioned":
+            env = WeightConditioned(env, weight_distribution(config))
+        self.raw_env = env  # what the agents see: the env before auto-reset
         self.env = AutoResetWrapper(env)
         self.env_params = env.default_params if env_params is None else env_params
-        self.agent: Agent = make_agent(config, env.num_agents, env.action_size)
+        self.agent: Agent = make_agent(config, env.num_agents, env.action_size,
+                                       len(env.reward_components))
         self.optimizer = make_optimizer(config)
         self.critic_size = env.global_state_size if self.agent.centralised else env.obs_size
 
@@ -89,7 +105,7 @@ class Trainer:
         key, k_roll, k_upd = jax.random.split(state.key, 3)
         carry, tr, last_value = rollout(self.agent, self.env, state.params, self.env_params,
                                         state.env, k_roll, c.num_steps)
-        batch = make_batch(tr, last_value, c)
+        batch = make_batch(tr, last_value, c, self.advantage_weights(tr))
         params, opt_state, stats = ppo_update(self.agent, self.optimizer, state.params,
                                               state.opt_state, batch, k_upd, c)
         metrics = rollout_metrics(tr.info, self.raw_env)
@@ -101,9 +117,23 @@ class Trainer:
                           update=state.update + 1)
         return new, metrics
 
+    def advantage_weights(self, tr) -> jax.Array | None:
+        """ω for the vector critic's advantage ω·A: the episode's own ω per step (T, E, R)
+        when conditioned, else the env's fixed reward_weights (R,); None: scalar critic."""
+        if not self.agent.vector_critic:
+            return None
+        if self.config.weights == "conditioned":
+            return tr.info["reward_weights"]
+        return jnp.asarray(self.env_params.reward_weights, jnp.float32)
+
     def run(self, state: RunnerState, num_updates: int) -> tuple[RunnerState, dict]:
         """num_updates updates in one lax.scan; metrics stacked to (num_updates,)."""
         return jax.lax.scan(lambda s, _: self.update(s), state, None, num_updates)
+
+
+def weight_distribution(config: Config) -> WeightDistribution:
+    return WeightDistribution(config.weights_distribution, config.weights_concentration,
+                              config.weights_low, config.weights_high)
 
 
 def rollout_metrics(info: dict, env) -> dict:
@@ -132,6 +162,8 @@ def rollout_metrics(info: dict, env) -> dict:
     }
     out.update({name: mean(ep[name]) for name, m in env.episode_metrics.items()
                 if m.logged and m.shape == ()})
+    if "shield_steps" in out:  # the safety filter's share of flying UAV-steps
+        out["shield_rate"] = out["shield_steps"] / jnp.maximum(out["flying_steps"], 1.0)
     return out
 
 

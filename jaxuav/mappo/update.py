@@ -27,7 +27,7 @@ class Batch(NamedTuple):
 
     tr: Transition
     advantages: jax.Array  # (T, E, N), per UAV (broadcast from the critic's K)
-    targets: jax.Array  # (T, E, K) value targets
+    targets: jax.Array  # (T, E, K) value targets, (T, E, K, R) for the vector critic
 
 
 def to_sequences(batch: Batch, length: int) -> Batch:
@@ -40,16 +40,34 @@ def to_sequences(batch: Batch, length: int) -> Batch:
     return jax.tree.map(cut, batch)
 
 
-def make_batch(tr: Transition, last_value: jax.Array, config: Config) -> Batch:
-    """GAE over the rollout; truncated steps bootstrap from V(final observation)."""
+def make_batch(tr: Transition, last_value: jax.Array, config: Config,
+               weights: jax.Array | None = None) -> Batch:
+    """GAE over the rollout; truncated steps bootstrap from V(final observation).
+
+    weights None: the scalar critic, GAE of the team reward. Otherwise the vector critic
+    (values (T, E, K, R)): GAE per reward component of tr.info["reward_components"] with the
+    same discount, lambda and episode flags, and the actor's advantage is ω·A (paper eq. 13)
+    with weights ω of shape (R,) or per step (T, E, R). Normalisation comes after the
+    weighting: normalising each component first would give every objective the same scale and
+    undo ω. GAE is linear in rewards and values, so with a fixed ω and a scalar value equal to
+    ω·V the two critics give the same advantages.
+    """
     next_values = jnp.concatenate([tr.value[1:], last_value[None]], axis=0)
-    next_values = jnp.where(tr.truncated[..., None], tr.final_value, next_values)
-    k = tr.value.shape[-1]
-    rewards = jnp.broadcast_to(tr.reward[..., None], tr.value.shape)
-    term = jnp.broadcast_to(tr.terminated[..., None], tr.value.shape)
-    end = jnp.broadcast_to(tr.episode_end[..., None], tr.value.shape)
+    next_values = jnp.where(_expand(tr.truncated, next_values.ndim), tr.final_value,
+                            next_values)
+    if weights is None:
+        rewards = _expand(tr.reward, tr.value.ndim)
+    else:
+        rewards = tr.info["reward_components"][:, :, None, :]  # (T, E, 1, R)
+    rewards = jnp.broadcast_to(rewards, tr.value.shape)
+    term = jnp.broadcast_to(_expand(tr.terminated, tr.value.ndim), tr.value.shape)
+    end = jnp.broadcast_to(_expand(tr.episode_end, tr.value.ndim), tr.value.shape)
     adv, targets = compute_gae(rewards, tr.value, next_values, term, end, config.gamma,
                                config.gae_lambda)
+    if weights is not None:
+        omega = jnp.broadcast_to(weights, tr.reward.shape + weights.shape[-1:])  # (T, E, R)
+        adv = jnp.einsum("tekr,ter->tek", adv, omega)
+    k = adv.shape[-1]
     n = tr.active.shape[-1]
     adv = jnp.broadcast_to(adv, adv.shape[:-1] + (n,)) if k == 1 else adv
     if config.normalize_advantages:
@@ -58,6 +76,11 @@ def make_batch(tr: Transition, last_value: jax.Array, config: Config) -> Batch:
         std = jnp.sqrt(jnp.sum(((adv - mean) * mask) ** 2) / jnp.maximum(mask.sum(), 1.0))
         adv = (adv - mean) / (std + 1e-8)
     return Batch(tr=tr, advantages=adv, targets=targets)
+
+
+def _expand(x: jax.Array, ndim: int) -> jax.Array:
+    """x with trailing axes of size 1 up to ndim dimensions."""
+    return x.reshape(x.shape + (1,) * (ndim - x.ndim))
 
 
 def loss_fn(params: dict, agent: Agent, batch: Batch, config: Config):
@@ -72,6 +95,8 @@ def loss_fn(params: dict, agent: Agent, batch: Batch, config: Config):
                                tr.active, config.clip_eps, config.ent_coef)
     values, _ = agent.value(params, hidden0[1], tr.critic_obs, tr.starts)
     v_loss = critic_loss(values, tr.value, batch.targets, config.value_clip_eps)
+    if agent.vector_critic:  # each component's loss counts as much as the scalar critic's
+        v_loss = v_loss * values.shape[-1]
     stats = dict(stats, actor_loss=a_loss, value_loss=v_loss)
     return a_loss + config.vf_coef * v_loss, stats
 

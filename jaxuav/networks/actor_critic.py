@@ -63,16 +63,18 @@ class Actor(nn.Module):
 
 
 class Critic(nn.Module):
-    """State value V (T, B) from the critic's input (global state or own observation)."""
+    """State value from the critic's input (global state or own observation): V (T, B), or
+    with num_values = R > 0 one value per reward component, (T, B, R) (the vector critic)."""
 
     fc_size: int = 128
     rnn_size: int = 64
     cell: Literal["lstm", "gru"] | None = "lstm"
     activation: str = "relu"
+    num_values: int = 0
 
     @nn.compact
     def __call__(self, hidden: Hidden, x: jax.Array, resets: jax.Array):
         x, hidden = Torso(self.fc_size, self.rnn_size, self.cell, self.activation)(
             hidden, x, resets)
-        value = nn.Dense(1, kernel_init=orthogonal(1.0))(x)
-        return value[..., 0], hidden
+        value = nn.Dense(max(self.num_values, 1), kernel_init=orthogonal(1.0))(x)
+        return (value if self.num_values else value[..., 0]), hidden

@@ -1,0 +1,154 @@
+"""The Pareto front of a weight-conditioned policy: fly it at a grid of reward weights ω.
+
+At each ω the policy flies the same evaluation scenarios (same key) with its reward weighted
+by ω; the objective vector J(π, ω) (R,) is the mean episode return of each unweighted reward
+component (time, safety, coverage). One compiled rollout serves the whole grid: ω and the
+policy's parameters are data of that program, never constants. (Vmapping over ω as well
+would not pay on a CPU, where 1,000 episodes already fill the cores; the loop is over ω.)
+
+`evaluate_front` writes, for `python -m jaxuav.evaluate RUN_DIR --weights-grid K`:
+  front.json: per ω the mean and 95% CI (over episodes) of each objective, the return,
+      success, crashes and coverage; per policy set the non-dominated points, the hypervolume
+      (objectives min-max normalised over every set shown, reference point 10% of each range
+      below the worst point; see `jaxuav.pareto`) and the expected utility;
+  front.md: the same as tables; front_2d.png, front_3d.png: the fronts.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxuav import pareto, rundir
+from jaxuav.env.conditioning import check_weights
+from jaxuav.evaluation.rollouts import rollout_stats
+from jaxuav.evaluation.summary import summarise
+from jaxuav.registry import make_env
+
+OBJECTIVES = ("time", "safety", "coverage")
+
+
+def parse_grid(text: str | int) -> np.ndarray:
+    """`--weights-grid`: K (points per simplex edge) or 'a,b,c;d,e,f' -> (P, 3) weights."""
+    text = str(text).strip()
+    if text.isdigit():
+        return pareto.simplex_grid(int(text), len(OBJECTIVES))
+    rows = [r for r in text.split(";") if r.strip()]
+    if not rows or not all("," in r for r in rows):
+        raise ValueError(f"--weights-grid: expected K (points per simplex edge, an integer "
+                         f">= 2) or weight vectors 'a,b,c;d,e,f', got {text!r}")
+    return np.stack([check_weights(r, len(OBJECTIVES), "--weights-grid")[0] for r in rows])
+
+
+def fly(policy, env, params, grid: np.ndarray, key: jax.Array, episodes: int) -> list[dict]:
+    """The policy (mean action) at every ω of `grid` (P, R) on the same scenarios: one point
+    per ω with its objectives (R,) and the evaluation summary. A fixed-weight policy is flown
+    at its own ω (give a grid of that one vector)."""
+    hidden = policy.init_hidden(env.num_agents)
+    points = []
+    for w in grid:
+        w = policy.weights(jnp.asarray(w, jnp.float32) if policy.conditioned else w)
+        stats = rollout_stats(env, policy.rollout_fn(True, w), key, episodes,
+                              policy.env_params_for(params, w), init_carry=hidden)
+        summary = summarise(stats, env.num_agents, float(params.dt))
+        weights = np.asarray(w, np.float64)
+        points.append({"weights": (weights / weights.sum()).tolist(),
+                       "objectives": [summary[f"r_{o}"]["mean"] for o in OBJECTIVES],
+                       **{k: summary[k] for k in (*(f"r_{o}" for o in OBJECTIVES), "return",
+                                                  "success_rate", "crash_rate", "coverage",
+                                                  "time_to_target_s")}})
+    return points
+
+
+def measures(sets: dict[str, list[dict]], grid: np.ndarray,
+             norm: pareto.Normalisation | None = None) -> dict:
+    """Per set of points: non-dominated mask, hypervolume and expected utilities.
+
+    "expected_utility": mean over the set's own points of ω·J(π, ω) (a conditioned policy
+    scored at the weights it was asked for); "set_expected_utility": mean over `grid` of the
+    best ω·J of any point of the set (a user choosing the best member for each ω)."""
+    objectives = {name: np.array([p["objectives"] for p in pts]) for name, pts in sets.items()}
+    norm = norm or pareto.Normalisation.of(*objectives.values())
+    out = {}
+    for name, pts in sets.items():
+        J, W = objectives[name], np.array([p["weights"] for p in pts])
+        out[name] = {"nondominated": pareto.nondominated(J).tolist(),
+                     "hypervolume": pareto.hypervolume(J, norm),
+                     "expected_utility": pareto.expected_utility(W, J),
+                     "set_expected_utility": pareto.set_expected_utility(grid, J)}
+    return out | {"normalisation": {"lower": norm.lower.tolist(), "upper": norm.upper.tolist(),
+                                    "margin": norm.margin}}
+
+
+def evaluate_front(run_dir, grid: np.ndarray, episodes: int = 1000, seed: int = 1000,
+                   compare: list = (), out: str | Path | None = None, step: int | None = None,
+                   seed_index: int = 0) -> dict:
+    """Fly a conditioned run at every ω of `grid`, and each run of `compare` at its own
+    weights (a fixed run) or at the grid (a conditioned one), on the same scenarios; write
+    front.json, front.md and the figures to `out` (default RUN_DIR/eval/pareto)."""
+    from jaxuav.policy import Policy
+
+    policy = Policy.load(run_dir, seed_index, step)
+    if not policy.conditioned:
+        raise ValueError(f"--weights-grid: {run_dir} was trained with fixed weights, so it has "
+                         f"one point; pass a weights=conditioned run, and this one with "
+                         f"--compare")
+    env, params = make_env(policy.config), policy.config.env_params()
+    key = jax.random.key(seed)
+    sets = {"conditioned": fly(policy, env, params, grid, key, episodes)}
+    for other_dir in compare:
+        other = Policy.load(other_dir)
+        _check_same_scenarios(policy.config, other.config, other_dir)
+        own = grid if other.conditioned else np.asarray(other.weights())[None]
+        sets.setdefault("fixed" if not other.conditioned else str(other_dir), []).extend(
+            fly(other, env, params, own, key, episodes))
+    front = {"run_dir": str(run_dir), "checkpoint": policy.step, "episodes": episodes,
+             "seed": seed, "compare": [str(c) for c in compare], "objectives": OBJECTIVES,
+             "grid": np.asarray(grid).tolist(), "sets": sets,
+             "measures": measures(sets, np.asarray(grid))}
+    out = Path(out) if out is not None else Path(run_dir) / "eval" / "pareto"
+    out.mkdir(parents=True, exist_ok=True)
+    rundir.write_json(out / "front.json", front)
+    rundir.write_atomic(out / "front.md", format_front(front))
+    pareto.plot_front({name: np.array([p["objectives"] for p in pts])
+                       for name, pts in sets.items()}, out / "front_2d.png",
+                      out / "front_3d.png", OBJECTIVES, title=f"Pareto front of {run_dir}")
+    return front
+
+
+def _check_same_scenarios(config, other, other_dir) -> None:
+    same_env = make_env(config) == make_env(other)
+    mine = {k: v for k, v in config.env.params.items() if k != "reward_weights"}
+    theirs = {k: v for k, v in other.env.params.items() if k != "reward_weights"}
+    if not same_env or mine != theirs:
+        raise ValueError(f"--compare: {other_dir} was trained on another env (shapes or "
+                         f"params besides reward_weights differ); fronts are compared on "
+                         f"the same scenarios only")
+
+
+def format_front(front: dict) -> str:
+    """Markdown: one row per point, then the measures of each set."""
+    rows = ["| set | ω (time, safety, coverage) | J_time | J_safety | J_coverage | return | "
+            "at target | crashed | coverage | non-dominated |", "|---" * 10 + "|"]
+    m = front["measures"]
+    for name, pts in front["sets"].items():
+        for p, nd in zip(pts, m[name]["nondominated"]):
+            w = ", ".join(f"{x:.2f}" for x in p["weights"])
+            rows.append(f"| {name} | ({w}) | " + " | ".join(
+                f"{p[f'r_{o}']['mean']:+.3f}" for o in OBJECTIVES)
+                + f" | {p['return']['mean']:+.3f} | {p['success_rate']['mean']:.1%} | "
+                  f"{p['crash_rate']['mean']:.1%} | {p['coverage']['mean']:.1%} | "
+                  f"{'yes' if nd else 'no'} |")
+    rows += ["", "| set | points | hypervolume | expected utility (own ω) | "
+                 "expected utility (best member per grid ω) |", "|---|---|---|---|---|"]
+    for name, pts in front["sets"].items():
+        rows.append(f"| {name} | {len(pts)} | {m[name]['hypervolume']:.4f} | "
+                    f"{m[name]['expected_utility']:+.4f} | "
+                    f"{m[name]['set_expected_utility']:+.4f} |")
+    n = m["normalisation"]
+    rows += ["", f"Hypervolume of min-max normalised objectives (lower {n['lower']}, upper "
+                 f"{n['upper']}), reference point {-n['margin']} in each."]
+    return "\n".join(rows) + "\n"

@@ -1,0 +1,264 @@
+"""A decentralised safety filter for `UAVEnv`: each UAV corrects its own action, from its own
+observation, just enough that it can still brake before every hazard it sees.
+
+    safe_action, info = safety_filter(obs, action, params, shield, layout)
+
+Per UAV, in SI units (decoded from the observation as the reference controller decodes it),
+with v the current velocity and v' = v + max_accel * a * dt the velocity the action asks
+for (the env's own dynamics, before its speed limit), every hazard at distance d along a unit
+vector n (toward the hazard) gives one constraint
+
+    n · v' <= s(d),  s(d) = -b dt + sqrt((b dt)^2 + 2 b (d - m))   for d >= m,
+                     s(d) = -escape (m - d)                          for d < m,
+
+with b = shield.braking * max_accel the deceleration counted on and m the hazard's margin:
+after this step the UAV is d - n·v' dt away and still able to stop short of the margin
+(a braking-envelope, discrete-time control-barrier condition). Hazards: the ground
+(n = down, d = altitude), the ceiling, each visible obstacle slot the UAV is below the top of
+(horizontal n to its axis, d = distance to its surface grown by uav_radius), the top of each
+visible obstacle the UAV is above and near (n = down, d = height above its top), each range
+ray that sees a taller obstacle (n = the ray, d = its free distance; rays that end at a side
+wall are left out: the geofence stops a UAV there, it does not crash it), and each
+visible neighbour (n toward it, d = separation, margin collision_distance + uav_margin,
+assuming the neighbour keeps its velocity: n · v' <= n · v_neighbour + s(d)).
+v' is projected onto the constraints by `iterations` sweeps of cyclic projection (each
+violated constraint removes exactly its excess along its n, so an action that violates
+nothing is returned unchanged), then turned back into an action and clipped to [-1, 1].
+
+Guarantee and its limits. For one static hazard in view, with the braking authority b
+available along n after the clip (b <= max_accel; the box [-1, 1]^3 gives at least max_accel
+along any direction) and no disturbance larger than (1 - braking) * max_accel, the UAV never
+comes closer than the margin. It cannot prevent: hazards it does not see (outside the sensing
+radius, or between range rays beyond the L nearest obstacle slots); several constraints that
+cannot all be met within the action box (it then brakes as hard as the box allows);
+neighbours that accelerate toward it, or two filtered UAVs that swerve the same way; gusts
+beyond the bound; and the speed limit, which may rescale the corrected velocity. Non-finite
+entries of the action are replaced by 0 first, as the env does; the filter never produces a
+NaN. `Shielded(env, shield)` flies any policy through the filter (training and evaluation).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from jaxuav.baselines.reference import decode_obs
+from jaxuav.env import sensing
+from jaxuav.env.dynamics import sanitise_action
+from jaxuav.env.obs_layout import ObsLayout
+from jaxuav.env.protocol import EpisodeMetric
+from jaxuav.env.types import EnvParams
+
+CAUSES = ("ground", "ceiling", "obstacle", "top", "ray", "uav")
+
+
+@struct.dataclass
+class ShieldParams:
+    """The filter's constants (SI units); a pytree, so they can change without recompiling."""
+
+    braking: float = 0.5  # fraction of the env's max_accel counted on to brake, in (0, 1]
+    ground_margin: float = 2.0  # m kept above the ground
+    ceiling_margin: float = 1.0  # m kept below the ceiling
+    obstacle_margin: float = 1.5  # m kept from obstacle surfaces grown by uav_radius
+    top_margin: float = 2.0  # m kept above the top of an obstacle the UAV is over or near
+    top_clearance: float = 2.0  # m: an obstacle whose top is within this below the UAV counts
+    #   as a wall beside it, and one whose surface is within obstacle_margin + this as below it
+    uav_margin: float = 2.0  # m kept beyond the env's collision_distance between UAVs
+    escape: float = 1.0  # 1/s: speed away per metre inside a margin
+    iterations: int = struct.field(pytree_node=False, default=3)
+
+    def problems(self, env_params: EnvParams) -> list[str]:
+        """Keys of the filter that disagree with the env (empty if none)."""
+        p = []
+        if not 0 < float(self.braking) <= 1:
+            p.append(f"shield_braking: the filter would count on {float(self.braking):g} x "
+                     f"env.max_accel ({float(env_params.max_accel):g} m/s^2) to brake; it "
+                     f"must be in (0, 1] (more than the env allows is not there to use)")
+        for name in ("ground_margin", "ceiling_margin", "obstacle_margin", "top_margin",
+                     "top_clearance", "uav_margin", "escape"):
+            if not float(getattr(self, name)) >= 0:
+                p.append(f"shield_{name}: must be >= 0, got {float(getattr(self, name)):g}")
+        if float(self.ground_margin) + float(self.ceiling_margin) >= float(env_params.ceiling):
+            p.append(f"shield_ground_margin, shield_ceiling_margin: together "
+                     f"{float(self.ground_margin) + float(self.ceiling_margin):g} m, no room "
+                     f"below env.ceiling = {float(env_params.ceiling):g} m")
+        return p
+
+
+def shield_rates(stats: dict) -> dict[str, float]:
+    """From per-episode statistics of a `Shielded` env (`rollout_stats`): the fraction of
+    flying UAV-steps the filter changed, the mean action change where it did, and per cause
+    the fraction of flying UAV-steps whose asked-for action violated it."""
+    flying = max(float(stats["flying_steps"].sum()), 1.0)
+    changed = float(stats["shield_steps"].sum())
+    return {"intervention_rate": changed / flying,
+            "mean_change": float(stats["shield_change"].sum()) / max(changed, 1.0),
+            **{f"cause_{c}": float(stats[f"shield_{c}"].sum()) / flying for c in CAUSES}}
+
+
+def safe_speed(d: jax.Array, margin, braking: jax.Array, dt, escape) -> jax.Array:
+    """Largest speed toward a hazard d m away after which the UAV can still stop short of the
+    margin (negative: it must move away)."""
+    room = d - margin
+    bdt = braking * dt
+    return jnp.where(room >= 0, -bdt + jnp.sqrt(bdt * bdt + 2 * braking * jnp.maximum(room, 0)),
+                     escape * room)
+
+
+def _wall_distance(pos_h: jax.Array, rays: jax.Array, size) -> jax.Array:
+    """(N, R) m from pos_h (N, 2) along each horizontal unit ray (R, 2) to the arena's side."""
+    p, r = pos_h[:, None, :], rays[None]
+    t = jnp.where(r > 1e-6, (size - p) / jnp.maximum(r, 1e-6),
+                  jnp.where(r < -1e-6, p / jnp.maximum(-r, 1e-6), jnp.inf))
+    return jnp.min(t, -1)
+
+
+def _constraints(obs: jax.Array, params: EnvParams, shield: ShieldParams, layout: ObsLayout):
+    """(normals (N, C, 3), limits (N, C), active (N, C) bool, cause index (C,))."""
+    o = decode_obs(obs, params, layout.num_neighbours, layout.num_obstacles_observed,
+                   layout.num_rays)
+    n_uav = obs.shape[0]
+    b = shield.braking * params.max_accel
+
+    def speed(d, margin):
+        return safe_speed(d, margin, b, params.dt, shield.escape)
+
+    z = o.pos[:, 2]
+    down, up = jnp.array([0.0, 0.0, -1.0]), jnp.array([0.0, 0.0, 1.0])
+    normals, limits, active, causes = [], [], [], []
+
+    def add(n, c, on, cause):
+        normals.append(jnp.broadcast_to(n, c.shape + (3,)).reshape(n_uav, -1, 3))
+        limits.append(c.reshape(n_uav, -1))
+        active.append(jnp.broadcast_to(on, c.shape).reshape(n_uav, -1))
+        causes.extend([CAUSES.index(cause)] * limits[-1].shape[1])
+
+    add(down, speed(z, shield.ground_margin), jnp.ones_like(z, bool), "ground")
+    add(up, speed(params.ceiling - z, shield.ceiling_margin), jnp.ones_like(z, bool), "ceiling")
+    if layout.num_obstacles_observed:
+        axis_h = o.ob_centre / jnp.sqrt(jnp.sum(o.ob_centre ** 2, -1, keepdims=True) + 1e-12)
+        to_axis = jnp.concatenate([axis_h, jnp.zeros_like(axis_h[..., :1])], -1)
+        gap = o.ob_surface - params.uav_radius
+        beside = o.ob_visible & (o.ob_above > -shield.top_clearance) & (o.ob_surface > 0)
+        add(to_axis, speed(gap, shield.obstacle_margin), beside, "obstacle")
+        below = o.ob_visible & (o.ob_above <= 0) & (
+            gap < shield.obstacle_margin + shield.top_clearance)
+        add(down, speed(-o.ob_above, shield.top_margin), below, "top")
+    if layout.num_rays:
+        angle = 2.0 * jnp.pi * jnp.arange(layout.num_rays) / layout.num_rays
+        rays = jnp.stack([jnp.cos(angle), jnp.sin(angle), jnp.zeros_like(angle)], -1)
+        # A ray that ends at a side wall sees the geofence, not a crash: left to the policy.
+        wall = _wall_distance(o.pos[:, :2], rays[:, :2], params.arena_size)
+        seen = o.rays < jnp.minimum(params.sensing_radius - 1e-3, wall - 0.5)
+        add(rays, speed(o.rays, shield.obstacle_margin), seen, "ray")
+    if layout.num_neighbours:
+        dist = jnp.sqrt(jnp.sum(o.nb_rel_pos ** 2, -1) + 1e-12)
+        toward = o.nb_rel_pos / dist[..., None]
+        their_vel = o.vel[:, None, :] + o.nb_rel_vel
+        closing_ok = jnp.sum(toward * their_vel, -1) + speed(
+            dist, params.collision_distance + shield.uav_margin)
+        add(toward, closing_ok, o.nb_visible, "uav")
+    return (jnp.concatenate(normals, 1), jnp.concatenate(limits, 1),
+            jnp.concatenate(active, 1), jnp.array(causes))
+
+
+def safety_filter(obs: jax.Array, action: jax.Array, params: EnvParams, shield: ShieldParams,
+                  layout: ObsLayout) -> tuple[jax.Array, dict]:
+    """obs (N, O) of UAVEnv with this layout, action (N, 3) -> (safe action (N, 3) in [-1, 1],
+    info): info["intervened"] (N,) bool, info["change"] (N,) norm of the action change,
+    info["cause"] (N, len(CAUSES)) bool: which kinds of hazard the asked-for action violated."""
+    clean = sanitise_action(action).action
+    o = decode_obs(obs, params, layout.num_neighbours, layout.num_obstacles_observed,
+                   layout.num_rays)
+    accel_dt = params.max_accel * params.dt
+    v_nominal = o.vel + clean * accel_dt
+    normals, limits, active, causes = _constraints(obs, params, shield, layout)
+    limits = jnp.where(jnp.isfinite(limits), limits, 0.0)
+
+    def sweep(_, v):
+        def project(v, k):
+            n, c, on = normals[:, k], limits[:, k], active[:, k]
+            excess = jnp.where(on, jnp.maximum(jnp.sum(n * v, -1) - c, 0.0), 0.0)
+            return v - excess[:, None] * n, None
+
+        return jax.lax.scan(project, v, jnp.arange(limits.shape[1]))[0]
+
+    v_safe = jax.lax.fori_loop(0, shield.iterations, sweep, v_nominal)
+    safe = jnp.clip((v_safe - o.vel) / accel_dt, -1.0, 1.0)
+    violated = active & (jnp.einsum("nck,nk->nc", normals, v_nominal) > limits + 1e-6)
+    change = jnp.sqrt(jnp.sum((safe - clean) ** 2, -1))
+    cause = jnp.stack([jnp.any(violated & (causes == i), -1) for i in range(len(CAUSES))], -1)
+    return safe, {"intervened": change > 1e-6, "change": change, "cause": cause}
+
+
+@struct.dataclass
+class ShieldedState:
+    env_state: Any
+    obs: jax.Array  # (N, O) the observation the next action is chosen on
+
+    def __getattr__(self, name):  # pos, arrived, ... of the UAVEnv state (for pictures)
+        if name == "env_state":
+            raise AttributeError(name)
+        return getattr(self.env_state, name)
+
+
+class Shielded:
+    """`UAVEnv` whose actions pass through
+    `safety_filter` first. The observation is kept in the state, so filtering costs no second
+    observation. Adds episode metrics: shield_steps (UAV-steps the filter changed),
+    shield_change (sum of the action changes), shield_<cause> (UAV-steps whose asked-for
+    action violated that kind of constraint), and flying_steps (UAV-steps flown)."""
+
+    def __init__(self, env, shield: ShieldParams = ShieldParams()):
+        self.env, self.shield = env, shield
+        self.layout = ObsLayout(env.num_neighbours, env.num_obstacles_observed, env.patch_half,
+                                env.num_rays)
+
+    def __getattr__(self, name):
+        return getattr(self.env, name)
+
+    def __eq__(self, other):
+        return type(other) is type(self) and (other.env, other.shield) == (self.env, self.shield)
+
+    def __hash__(self):
+        return hash((type(self), self.env, self.shield))
+
+    @property
+    def episode_metrics(self) -> dict[str, EpisodeMetric]:
+        extra = {"shield_steps": EpisodeMetric("sum", dtype="int32", logged=True),
+                 "shield_change": EpisodeMetric("sum"),
+                 "flying_steps": EpisodeMetric("sum", dtype="int32", logged=True),
+                 **{f"shield_{c}": EpisodeMetric("sum", dtype="int32") for c in CAUSES}}
+        return {**self.env.episode_metrics, **extra}
+
+    def reset(self, key, params):
+        obs, state = self.env.reset(key, params)
+        return obs, ShieldedState(state, obs)
+
+    def step(self, key, state: ShieldedState, action, params):
+        safe, f = safety_filter(state.obs, action, params, self.shield, self.layout)
+        flying = self.env.active(state.env_state)
+        obs, env_state, reward, done, info = self.env.step(key, state.env_state, safe, params)
+        on = flying & f["intervened"]
+        info["shield"] = {"intervened": on, "change": jnp.where(flying, f["change"], 0.0)}
+        info["metrics"] = {**info["metrics"],
+                           "shield_steps": jnp.sum(on),
+                           "shield_change": jnp.sum(info["shield"]["change"]),
+                           "flying_steps": jnp.sum(flying),
+                           **{f"shield_{c}": jnp.sum(flying & f["cause"][:, i])
+                              for i, c in enumerate(CAUSES)}}
+        return obs, ShieldedState(env_state, obs), reward, done, info
+
+    def observe(self, state: ShieldedState, params):
+        return state.obs
+
+    def global_state(self, state: ShieldedState, params):
+        # From the kept observation: recomputing it (as UAVEnv.global_state does) would cost
+        # a second observation per step.
+        return sensing.global_state_from_obs(state.obs, state.env_state)
+
+    def active(self, state: ShieldedState):
+        return self.env.active(state.env_state)

@@ -1,0 +1,240 @@
+"""Weight-conditioned MAPPO: per-episode ω, the vector critic's GAE, ω as an input at
+evaluation, and refusals of bad weights."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from conftest import CONFIGS
+from jaxuav import runner
+from jaxuav.config import ConfigError, load
+from jaxuav.env import AutoResetWrapper, UAVEnv
+from jaxuav.env.conditioning import WeightConditioned, WeightDistribution, check_weights
+from jaxuav.evaluation import rollouts
+from jaxuav.evaluation.front import fly, parse_grid
+from jaxuav.mappo.rollout import rollout
+from jaxuav.mappo.trainer import Trainer
+from jaxuav.mappo.update import loss_fn, make_batch
+from jaxuav.policy import Policy
+from jaxuav.registry import make_env
+
+
+def smoke(*overrides):
+    return load(CONFIGS / "smoke.toml", list(overrides))
+
+
+# ------------------------------------------------------------------------ the env wrapper
+def test_weights_are_constant_within_an_episode_and_redrawn_at_reset():
+    env = UAVEnv(num_uavs=2, num_obstacles=1, grid_size=8)
+    params = env.default_params.replace(max_steps=5)
+    wrapped = AutoResetWrapper(WeightConditioned(env, WeightDistribution()))
+    obs, state = wrapped.reset(jax.random.key(0), params)
+    step = jax.jit(wrapped.step)
+    seen, first_obs = [], obs
+    for t in range(15):  # three episodes of 5 steps
+        obs_before = obs
+        obs, state, reward, _, info = step(jax.random.key(t + 1), state,
+                                           jnp.zeros((2, 3)), params)
+        w = np.asarray(info["reward_weights"])
+        np.testing.assert_allclose(np.asarray(obs_before)[:, -3:], np.broadcast_to(w, (2, 3)))
+        np.testing.assert_allclose(float(reward[0]), np.asarray(info["reward_components"][0])
+                                   @ w, rtol=1e-5, atol=1e-6)  # the reward is ω-weighted
+        assert np.all(w >= 0) and abs(w.sum() - 1) < 1e-5
+        seen.append(w)
+    seen = np.array(seen).reshape(3, 5, 3)
+    np.testing.assert_array_equal(seen, np.repeat(seen[:, :1], 5, axis=1))  # per episode
+    assert np.abs(np.diff(seen[:, 0], axis=0)).min() > 1e-3  # and re-drawn at each reset
+    assert first_obs.shape == (2, env.obs_size + 3)
+    gs = wrapped.global_state(state, params)
+    assert gs.shape == (2, env.global_state_size + 3)
+    np.testing.assert_allclose(np.asarray(gs)[:, -3:], np.asarray(obs)[:, -3:])
+
+
+def test_box_distribution_stays_in_its_box():
+    box = WeightDistribution("box", low=(0.1, 0.0, 0.5), high=(0.2, 1.0, 0.5))
+    w = np.asarray(jax.vmap(lambda k: box.sample(k, 3))(jax.random.split(jax.random.key(0), 500)))
+    assert np.all(w >= [0.1, 0.0, 0.5]) and np.all(w <= [0.2, 1.0, 0.5])
+    assert w[:, 1].std() > 0.2  # really spread over [0, 1]
+
+
+# ---------------------------------------------------------------- the vector critic's GAE
+def numpy_gae(rewards, values, next_values, terminated, ends, gamma, lam):
+    adv, out = np.zeros_like(values[0]), np.zeros_like(values)
+    for t in reversed(range(len(rewards))):
+        delta = rewards[t] + gamma * (1 - terminated[t]) * next_values[t] - values[t]
+        adv = delta + gamma * lam * (1 - ends[t]) * adv
+        out[t] = adv
+    return out, out + values
+
+
+@pytest.fixture(scope="module")
+def vector_rollout():
+    """A rollout of the vector critic with fixed weights (1, 0.5, 2), episodes of 15 steps
+    ending by truncation or termination inside the 64-step rollout."""
+    config = smoke("value_head=vector", "env.max_steps=15", "normalize_advantages=false",
+                   "env.reward_weights=[1.0, 0.5, 2.0]")
+    trainer = Trainer(config)
+    state = trainer.init(jax.random.key(0))
+    _, tr, last = jax.jit(lambda s: rollout(trainer.agent, trainer.env, s.params,
+                                            trainer.env_params, s.env, s.key,
+                                            config.num_steps))(state)
+    return config, trainer, state, tr, last
+
+
+def test_per_component_gae_matches_numpy_including_truncation(vector_rollout):
+    config, trainer, _, tr, last = vector_rollout
+    assert tr.value.shape == (64, 4, 1, 3) and bool(tr.truncated.any())
+    weights = trainer.advantage_weights(tr)
+    batch = make_batch(tr, last, config, weights)
+    values = np.asarray(tr.value)
+    next_values = np.concatenate([values[1:], np.asarray(last)[None]])
+    trunc = np.asarray(tr.truncated)[..., None, None]
+    next_values = np.where(trunc, np.asarray(tr.final_value), next_values)
+    rewards = np.broadcast_to(np.asarray(tr.info["reward_components"])[:, :, None],
+                              values.shape)
+    flags = [np.broadcast_to(np.asarray(f, np.float32)[..., None, None], values.shape)
+             for f in (tr.terminated, tr.episode_end)]
+    adv, targets = numpy_gae(rewards, values, next_values, *flags, config.gamma,
+                             config.gae_lambda)
+    np.testing.assert_allclose(np.asarray(batch.targets), targets, rtol=1e-4, atol=1e-5)
+    weighted = adv @ np.array([1.0, 0.5, 2.0])  # (T, E, K): ω·A, eq. 13
+    np.testing.assert_allclose(np.asarray(batch.advantages),
+                               np.broadcast_to(weighted, (64, 4, 2)), rtol=1e-4, atol=1e-5)
+
+
+def test_fixed_weights_vector_critic_equals_scalar_critic_on_the_actor(vector_rollout):
+    # GAE is linear: a scalar critic whose value is ω·V gives the same advantages, so the same
+    # actor loss and actor gradients. The critic loss is the sum over components of each
+    # component's clipped squared error (the scalar critic: of the weighted sum).
+    config, trainer, state, tr, last = vector_rollout
+    config = dataclasses.replace(config, normalize_advantages=True)
+    scalar_config = dataclasses.replace(config, value_head="scalar")
+    scalar_trainer = Trainer(scalar_config)
+    scalar_params = {"actor": state.params["actor"],
+                     "critic": scalar_trainer.init(jax.random.key(0)).params["critic"]}
+    w = jnp.array([1.0, 0.5, 2.0])
+    vector = make_batch(tr, last, config, trainer.advantage_weights(tr))
+    scalar_tr = tr._replace(value=tr.value @ w, final_value=tr.final_value @ w)
+    scalar = make_batch(scalar_tr, last @ w, config)
+    np.testing.assert_allclose(np.asarray(vector.advantages), np.asarray(scalar.advantages),
+                               rtol=1e-4, atol=1e-5)
+
+    def actor_grads(params, agent, batch, config):
+        seq = jax.tree.map(lambda x: x[:16], batch)  # one 16-step sequence per env
+        grads, stats = jax.grad(loss_fn, has_aux=True)(params, agent, seq, config)
+        return grads["actor"], stats["actor_loss"]
+
+    g_v, l_v = actor_grads(state.params, trainer.agent, vector, config)
+    g_s, l_s = actor_grads(scalar_params, scalar_trainer.agent, scalar, scalar_config)
+    np.testing.assert_allclose(float(l_v), float(l_s), rtol=1e-5)
+    for a, b in zip(jax.tree.leaves(g_v), jax.tree.leaves(g_s)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-6)
+
+
+# ------------------------------------------------------------------ conditioned training
+@pytest.fixture(scope="module")
+def conditioned_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("weights") / "run"
+    assert runner.run(smoke("weights=conditioned"), out, progress=False) == 0
+    return out
+
+
+def test_conditioned_run_records_and_resumes_exactly(conditioned_run, tmp_path, cli):
+    from conftest import final_arrays, metric_rows
+
+    split = tmp_path / "split"
+    first = cli("train", "--config", CONFIGS / "smoke.toml", "weights=conditioned", "--out",
+                split, "--max-updates", "4", "--no-progress")
+    assert first.returncode == 0
+    assert cli("train", "--resume", split, "--no-progress").returncode == 0
+    assert metric_rows(split) == metric_rows(conditioned_run)
+    a, b = final_arrays(conditioned_run, 8), final_arrays(split, 8)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    policy = Policy.load(conditioned_run)
+    assert policy.config.weights == "conditioned" and policy.config.vector_critic
+    params = Trainer(policy.config).init(jax.random.key(0)).params
+    heads = [x.shape for x in jax.tree.leaves(params["critic"]) if x.ndim == 1]
+    assert (3,) in heads  # the critic has one value per reward component
+    first_kernel = policy.params["params"]["Torso_0"]["Dense_0"]["kernel"]
+    assert first_kernel.shape[0] == make_env(policy.config).obs_size + 3  # reads obs and ω
+
+
+def test_a_grid_of_weights_compiles_once_and_changes_the_policy(conditioned_run):
+    policy = Policy.load(conditioned_run)
+    env, params = make_env(policy.config), policy.config.env_params()
+    grid = parse_grid("3")
+    before = rollouts._rollout_stats._cache_size()
+    points = fly(policy, env, params, grid, jax.random.key(7), 8)
+    assert rollouts._rollout_stats._cache_size() - before <= 1
+    returns = [p["return"]["mean"] for p in points]
+    assert len(set(np.round(returns, 6))) > 1  # each ω weighs the return differently
+    obs = jnp.zeros((2, env.obs_size))
+    hidden, starts = policy.init_hidden(2), jnp.ones(2, bool)
+    a1, _ = policy.act(obs, hidden, starts, weights=[1, 0, 0])
+    a2, _ = policy.act(obs, hidden, starts, weights=[0, 0, 1])
+    assert not np.allclose(np.asarray(a1), np.asarray(a2))  # ω is an input of the actor
+
+
+def test_evaluate_at_weights_and_refusals(conditioned_run, tmp_path, cli):
+    ok = cli("evaluate", conditioned_run, "--weights", "1,1,2", "--episodes", "8",
+             "--no-pictures", "--out", tmp_path / "e")
+    assert ok.returncode == 0 and "scaled to [0.25, 0.25, 0.5]" in ok.stdout
+    for bad, says in [("1,2", "expected 3 weights"), ("1,-1,0", ">= 0"),
+                      ("0,0,0", "not all zero"), ("1,nan,1", "finite"), ("a,b,c", "numbers")]:
+        r = cli("evaluate", conditioned_run, "--weights", bad, "--no-pictures")
+        assert r.returncode == 2 and says in r.stderr and "--weights" in r.stderr, r.stderr
+    r = cli("evaluate", conditioned_run, "--weights-grid", "1")
+    assert r.returncode == 2 and "--weights-grid" in r.stderr and ">= 2" in r.stderr
+    r = cli("evaluate", conditioned_run, "--weights-grid", "often")
+    assert r.returncode == 2 and "--weights-grid" in r.stderr
+
+
+def test_front_of_a_conditioned_run_with_a_fixed_run_beside_it(conditioned_run, tmp_path,
+                                                                cli):
+    fixed = tmp_path / "fixed"
+    assert runner.run(smoke("env.reward_weights=[0.0, 1.0, 0.0]"), fixed, progress=False) == 0
+    r = cli("evaluate", fixed, "--weights", "0.2,0.3,0.5", "--no-pictures")
+    assert r.returncode == 2 and "fixed weights [0.0, 1.0, 0.0]" in r.stderr
+    r = cli("evaluate", fixed, "--weights-grid", "3")
+    assert r.returncode == 2 and "conditioned" in r.stderr
+    out = tmp_path / "e"
+    r = cli("evaluate", conditioned_run, "--weights-grid", "3", "--episodes", "8",
+            "--compare", fixed, "--out", out)
+    assert r.returncode == 0, r.stderr
+    import json
+
+    front = json.loads((out / "pareto" / "front.json").read_text())
+    assert len(front["sets"]["conditioned"]) == 6 and len(front["sets"]["fixed"]) == 1
+    assert front["sets"]["fixed"][0]["weights"] == [0.0, 1.0, 0.0]
+    m = front["measures"]
+    assert any(m["conditioned"]["nondominated"]) and m["conditioned"]["hypervolume"] > 0
+    for name in ("front_2d.png", "front_3d.png", "front.md"):
+        assert (out / "pareto" / name).stat().st_size > 0
+
+
+# ---------------------------------------------------------------------------- bad input
+def test_check_weights_scales_and_refuses():
+    w, notice = check_weights("2,1,1", 3)
+    np.testing.assert_allclose(w, [0.5, 0.25, 0.25]) and "sum to 4" in notice
+    assert check_weights([0.2, 0.3, 0.5], 3)[1] is None
+    with pytest.raises(ValueError, match="expected 3 weights"):
+        check_weights([1, 0], 3)
+
+
+def test_weight_config_keys_are_checked_before_compiling():
+    with pytest.raises(ConfigError) as err:
+        smoke("weights=sometimes", "weights_concentration=0", "weights_low=[1, 2]")
+    text = str(err.value)
+    assert "weights: 'sometimes' is not allowed" in text
+    assert "weights_concentration: must be > 0" in text
+    with pytest.raises(ConfigError, match="weights_low, weights_high: the box needs 3"):
+        smoke("weights=conditioned", "weights_distribution=box", "weights_low=[0, 0]",
+              "weights_high=[1, 1, 1]")
+    with pytest.raises(ConfigError, match="0 <= low <= high"):
+        smoke("weights=conditioned", "weights_distribution=box", "weights_low=[0.5, 0, 0]",
+              "weights_high=[0.1, 1, 1]")
+    assert smoke().weights == "fixed" and not smoke().vector_critic  # the default is today's
