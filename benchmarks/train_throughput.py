@@ -12,6 +12,7 @@ own cost analysis counts a loop body once, so it cannot be used here), and the f
 --peak-gflops shows how close the program gets to the machine.
 
     python benchmarks/train_throughput.py [--quick] [--updates 2] [--repeats 2]
+    python benchmarks/train_throughput.py --only shield=train weights=conditioned
 """
 
 from __future__ import annotations
@@ -41,6 +42,10 @@ def cases(quick: bool) -> list[dict]:
     out += [dict(BASE, **{"env.num_uavs": n}) for n in ([8] if quick else [2, 8])]
     out += [dict(BASE, shield="train"), dict(BASE, weights="conditioned")]
     return out
+
+
+def _value(text: str):
+    return int(text) if text.lstrip("-").isdigit() else text
 
 
 def network_flops(config, obs_size: int, critic_size: int) -> float:
@@ -87,6 +92,9 @@ def main() -> None:
     ap.add_argument("--updates", type=int, default=2, help="updates per timed chunk")
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--quick", action="store_true", help="fewer cases")
+    ap.add_argument("--only", nargs="+", metavar="KEY=VALUE",
+                    help="time only the base case and the base case with each of these "
+                         "changes, e.g. --only shield=train weights=conditioned")
     ap.add_argument("--peak-gflops", type=float, default=120.0,
                     help="the machine's small-matmul GFLOP/s, for the fraction column")
     ap.add_argument("--out", default=default_out(__file__, "train_throughput.json"))
@@ -96,7 +104,9 @@ def main() -> None:
             f"{'steps/s':>9} {'per seed':>9} {'GFLOP/s':>8} {'of peak':>7}  other")
     print(head)
     rows = []
-    for case in cases(args.quick):
+    chosen = cases(args.quick) if not args.only else [dict(BASE)] + [
+        dict(BASE, **{k: _value(v) for k, v in [o.split("=", 1)]}) for o in args.only]
+    for case in chosen:
         r = measure(case, args.updates, args.repeats)
         rows.append(r)
         print(f"{r['num_seeds']:>5} {r['seed_mode']:>10} {r['num_envs']:>5} {r['rnn']:>5} "

@@ -20,7 +20,8 @@ import numpy as np
 
 from jaxuav import rundir
 from jaxuav.baselines import random_policy, reference_policy
-from jaxuav.config import ConfigError, override
+from jaxuav.config import NUM_REWARD_COMPONENTS, ConfigError, override
+from jaxuav.env.conditioning import check_weights
 from jaxuav.evaluation import rollout_episode, rollout_stats
 from jaxuav.evaluation.summary import mean_ci, summarise
 from jaxuav.policy import Policy, PolicyLoadError
@@ -72,6 +73,8 @@ def evaluate(run_dir: str | Path, episodes: int = 1000, step: int | None = None,
     "0.2,0.3,0.5" or a sequence; scaled to sum to 1 with a notice); every policy's return is
     weighted by it. A fixed-weight policy refuses any ω but its own."""
     run_dir = Path(run_dir)
+    if weights is not None:  # a malformed ω is refused before anything is loaded
+        check_weights(weights, NUM_REWARD_COMPONENTS)
     policy = Policy.load(run_dir, seed_index, step)
     config = policy.config
     omega = policy.weights(weights)

@@ -9,6 +9,10 @@ A policy trained with `weights="conditioned"` takes the reward weights ω (α, �
 fly for as an argument, as data: `policy.act(obs, hidden, starts, weights=[0.2, 0.3, 0.5])`,
 `policy.rollout_fn(weights=...)`; changing ω never recompiles.
 
+With the run's `shield` not "off" (the default is "eval"), `act`, `rollout` and `episode`
+pass the actions of a UAVEnv policy through the safety filter (`jaxuav.safety`);
+`shielded=False` flies the bare policy. `rollout_fn` is always the bare policy (fly it in `Shielded(env)` for the filter).
+
 `act` runs one jitted function of plain arrays: it needs nothing from the trainer at run time,
 so it can drive an autopilot loop from plain Python. Every evaluation path (`evaluate`, the
 notebook, the latency benchmark) flies policies through this object.
@@ -27,8 +31,8 @@ from jax.tree_util import Partial
 
 from jaxuav import checkpoint
 from jaxuav.config import Config, from_dict
+from jaxuav.env import UAVEnv
 from jaxuav.env.conditioning import check_weights
-from jaxuav.env.obs_layout import ObsLayout
 from jaxuav.evaluation import rollout_episode, rollout_stats
 from jaxuav.mappo.agent import make_agent
 from jaxuav.networks import initial_hidden
@@ -47,7 +51,7 @@ class Policy:
         self.config, self.params, self.action_size = config, params, action_size
         self.step, self.run_dir, self.seed_index = step, run_dir, seed_index
         self.num_rewards = num_rewards
-        self._filter_args = None  # (env params, shield params), made on first use
+        self._filter_args = None  # (env params, shield params, obs layout), made on first use
         self._arch = _Architecture.of(config, action_size, num_rewards)
 
     @property
@@ -104,7 +108,7 @@ class Policy:
         fn = _step_function(self._arch, deterministic)
         action, hidden = fn(self.params, self._input_weights(weights),
                             key if key is not None else jax.random.key(0), obs, hidden, starts)
-        if self.config.shield != "off" if shielded is None else shielded:
+        if self._shield_on(shielded, obs.shape[-1] == self._uav_obs_size):
             action = self.filter(obs, action)
         return action, hidden
 
@@ -113,12 +117,15 @@ class Policy:
         the safe action (N, 3)."""
         from jaxuav.safety import safety_filter
 
-        c = self.config
-        layout = ObsLayout(c.env.num_neighbours, c.env.num_obstacles_observed,
-                           c.env.patch_half, c.env.num_rays)
+        if obs.shape[-1] != self._uav_obs_size:
+            raise ValueError(f"Policy.filter: the safety filter reads UAVEnv observations of "
+                             f"{self._uav_obs_size} numbers (this run's layout), got "
+                             f"{obs.shape[-1]}")
         if self._filter_args is None:
-            self._filter_args = (c.env_params(), c.shield_params())
-        return _jitted(safety_filter, "layout")(obs, action, *self._filter_args,
+            c = self.config
+            self._filter_args = (c.env_params(), c.shield_params(), make_env(c).obs_layout)
+        env_params, shield, layout = self._filter_args
+        return _jitted(safety_filter, "layout")(obs, action, env_params, shield,
                                                 layout=layout)[0]
 
     def rollout_fn(self, deterministic: bool = True, weights=None) -> Partial:
@@ -151,9 +158,21 @@ class Policy:
 
         return Shielded(env, self.config.shield_params())
 
+    @functools.cached_property
+    def _uav_obs_size(self) -> int:
+        return make_env(self.config).obs_size
+
+    def _shield_on(self, shielded: bool | None, uav: bool) -> bool:
+        """Filter or not: as asked, else as the run's shield says, for UAVEnv inputs only
+        (the filter reads UAVEnv observations; a policy of another env flies bare)."""
+        return (self.config.shield != "off" and uav) if shielded is None else shielded
+
     def _flown(self, env, shielded: bool | None):
-        on = self.config.shield != "off" if shielded is None else shielded
-        return self.shielded_env(env) if on else env
+        uav = isinstance(env, UAVEnv)
+        if shielded and not uav:
+            raise ValueError(f"Policy: the safety filter flies UAVEnv only, not "
+                             f"{type(env).__name__}")
+        return self.shielded_env(env) if self._shield_on(shielded, uav) else env
 
     def env_params_for(self, params, weights: jax.Array):
         """params with the reward weighted by the ω a conditioned policy flies for (a fixed
@@ -165,8 +184,11 @@ class Policy:
         if not self.conditioned:
             if weights is not None:
                 self.weights(weights)  # refuses an ω other than the trained one
-            return jnp.zeros((0,), jnp.float32)
+            return _NO_WEIGHTS
         return self.weights(weights)
+
+
+_NO_WEIGHTS = np.zeros((0,), np.float32)  # what a fixed-weight actor reads besides obs
 
 
 class _Architecture(tuple):

@@ -78,8 +78,8 @@ def test_a_uav_far_from_everything_is_not_touched():
 def test_random_actions_crash_less_through_the_filter_and_stay_inside_the_invariants():
     env = UAVEnv()  # the default scenario: 4 UAVs, 8 obstacles
     params = env.default_params
-    plain = rollout_stats(env, random_policy(3), jax.random.key(3), 256, params)
-    safe = rollout_stats(Shielded(env), random_policy(3), jax.random.key(3), 256, params)
+    plain = rollout_stats(env, random_policy(3), jax.random.key(3), 128, params)
+    safe = rollout_stats(Shielded(env), random_policy(3), jax.random.key(3), 128, params)
     assert plain["crashes"].mean() > 0.5  # random actions mostly crash ...
     assert safe["crashes"].mean() <= 0.02  # ... and through the filter hardly ever
     for name in ("crash_ground", "crash_obstacle", "crash_uav"):

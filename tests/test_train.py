@@ -19,15 +19,17 @@ def smoke(*overrides):
     return load(SMOKE, list(overrides))
 
 
-@pytest.mark.parametrize("cell,rnn,chunk", [("lstm", "both", 0), ("gru", "both", 0),
-                                            ("lstm", "none", 0), ("gru", "none", 0),
-                                            ("lstm", "both", 16), ("gru", "actor", 16)])
-def test_ppo_ratio_is_one_on_first_minibatch_across_episode_boundaries(cell, rnn, chunk):
+@pytest.mark.parametrize("cell,rnn,chunk,extra", [
+    ("lstm", "both", 0, ()), ("gru", "both", 0, ()), ("lstm", "none", 0, ()),
+    ("gru", "none", 0, ()), ("lstm", "both", 16, ()), ("gru", "actor", 16, ()),
+    # Weight conditioning (vector critic, ω in the inputs) with the safety filter in training.
+    ("lstm", "critic", 16, ("weights=conditioned", "critic=local", "shield=train"))])
+def test_ppo_ratio_is_one_on_first_minibatch_across_episode_boundaries(cell, rnn, chunk, extra):
     # Episodes of 15 steps inside 64-step rollouts: several resets per sequence, and the
     # second update starts mid-episode from carried hidden states. With chunks of 16 steps
     # every chunk restarts from the hidden state stored mid-rollout (misaligned: ratio != 1).
     config = smoke(f"cell={cell}", f"rnn={rnn}", "env.max_steps=15", "total_timesteps=512",
-                   f"chunk_length={chunk}")
+                   f"chunk_length={chunk}", *extra)
     trainer = Trainer(config)
     state, metrics = jax.jit(trainer.run, static_argnums=1)(trainer.init(jax.random.key(0)), 2)
     assert float(metrics["episodes"].min()) >= 4  # boundaries really are inside the rollouts

@@ -103,8 +103,10 @@ def evaluate_front(run_dir, grid: np.ndarray, episodes: int = 1000, seed: int = 
         other = Policy.load(other_dir)
         _check_same_scenarios(policy.config, other.config, other_dir)
         own = grid if other.conditioned else np.asarray(other.weights())[None]
+        # Its own params (the same scenarios, checked above): a fixed run's return is then
+        # weighted by the weights it was trained for.
         sets.setdefault("fixed" if not other.conditioned else str(other_dir), []).extend(
-            fly(other, env, params, own, key, episodes))
+            fly(other, env, other.config.env_params(), own, key, episodes))
     front = {"run_dir": str(run_dir), "checkpoint": policy.step, "episodes": episodes,
              "seed": seed, "compare": [str(c) for c in compare], "objectives": OBJECTIVES,
              "grid": np.asarray(grid).tolist(), "sets": sets,
