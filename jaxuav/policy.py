@@ -11,7 +11,8 @@ fly for as an argument, as data: `policy.act(obs, hidden, starts, weights=[0.2, 
 
 With the run's `shield` not "off" (the default is "eval"), `act`, `rollout` and `episode`
 pass the actions of a UAVEnv policy through the safety filter (`jaxuav.safety`);
-`shielded=False` flies the bare policy. `rollout_fn` is always the bare policy (fly it in `Shielded(env)` for the filter).
+`shielded=False` flies the bare policy. `rollout_fn` is always the bare policy (fly it in
+`Shielded(env)` for the filter).
 
 `act` runs one jitted function of plain arrays: it needs nothing from the trainer at run time,
 so it can drive an autopilot loop from plain Python. Every evaluation path (`evaluate`, the

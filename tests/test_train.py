@@ -20,8 +20,9 @@ def smoke(*overrides):
 
 
 @pytest.mark.parametrize("cell,rnn,chunk,extra", [
+    # (With rnn=none the cell is unused: one such case covers both cells.)
     ("lstm", "both", 0, ()), ("gru", "both", 0, ()), ("lstm", "none", 0, ()),
-    ("gru", "none", 0, ()), ("lstm", "both", 16, ()), ("gru", "actor", 16, ()),
+    ("lstm", "both", 16, ()), ("gru", "actor", 16, ()),
     # Weight conditioning (vector critic, ω in the inputs) with the safety filter in training.
     ("lstm", "critic", 16, ("weights=conditioned", "critic=local", "shield=train"))])
 def test_ppo_ratio_is_one_on_first_minibatch_across_episode_boundaries(cell, rnn, chunk, extra):

@@ -1,6 +1,6 @@
 """A short weight-conditioned run on an easy scenario (2 UAVs, no obstacles) honours ω at
 evaluation: flown on the same scenarios, a large coverage weight covers more ground and a
-large time weight arrives sooner, by more than the paired 95% CIs. About 30 s on 2 CPU cores."""
+large time weight arrives sooner, by more than the paired 95% CIs. About 20 s on 2 CPU cores."""
 
 import jax
 import numpy as np
@@ -12,7 +12,7 @@ from jaxuav.evaluation.summary import mean_ci
 from jaxuav.policy import Policy
 from jaxuav.registry import make_env
 
-EASY = ["total_timesteps=256000", "num_envs=16", "num_steps=100", "env.max_steps=100",
+EASY = ["total_timesteps=128000", "num_envs=16", "num_steps=100", "env.max_steps=100",
         "env.num_uavs=2", "env.num_obstacles=0", "fc_size=64", "rnn_size=32", "ent_coef=0",
         "weights=conditioned"]
 TIME, COVERAGE = [0.9, 0.05, 0.05], [0.05, 0.05, 0.9]
