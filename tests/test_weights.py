@@ -22,6 +22,11 @@ from jaxuav.policy import Policy
 from jaxuav.registry import make_env
 
 
+# The episode count of the other evaluation tests: the reference controller's and random
+# policy's compiled rollouts of the smoke scenario are then shared through the compile cache.
+EPISODES = 16
+
+
 def smoke(*overrides):
     return load(CONFIGS / "smoke.toml", list(overrides))
 
@@ -168,7 +173,7 @@ def test_a_grid_of_weights_compiles_once_and_changes_the_policy(conditioned_run)
     env, params = make_env(policy.config), policy.config.env_params()
     grid = parse_grid("3")
     before = rollouts._rollout_stats._cache_size()
-    points = fly(policy, env, params, grid, jax.random.key(7), 8)
+    points = fly(policy, env, params, grid, jax.random.key(7), EPISODES)
     assert rollouts._rollout_stats._cache_size() - before <= 1
     returns = [p["return"]["mean"] for p in points]
     assert len(set(np.round(returns, 6))) > 1  # each ω weighs the return differently
@@ -180,7 +185,7 @@ def test_a_grid_of_weights_compiles_once_and_changes_the_policy(conditioned_run)
 
 
 def test_evaluate_at_weights_and_refusals(conditioned_run, tmp_path, cli):
-    ok = cli("evaluate", conditioned_run, "--weights", "1,1,2", "--episodes", "8",
+    ok = cli("evaluate", conditioned_run, "--weights", "1,1,2", "--episodes", EPISODES,
              "--no-pictures", "--out", tmp_path / "e")
     assert ok.returncode == 0 and "scaled to [0.25, 0.25, 0.5]" in ok.stdout
     r = cli("evaluate", conditioned_run, "--weights", "1,-1,0", "--no-pictures")
@@ -204,7 +209,7 @@ def test_front_of_a_conditioned_run_with_a_fixed_run_beside_it(conditioned_run, 
     r = cli("evaluate", fixed, "--weights-grid", "3")
     assert r.returncode == 2 and "conditioned" in r.stderr
     out = tmp_path / "e"
-    r = cli("evaluate", conditioned_run, "--weights-grid", "3", "--episodes", "8",
+    r = cli("evaluate", conditioned_run, "--weights-grid", "3", "--episodes", EPISODES,
             "--compare", fixed, "--out", out)
     assert r.returncode == 0, r.stderr
     import json
