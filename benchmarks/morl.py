@@ -47,9 +47,8 @@ EVAL_SEED = 1000
 
 
 def cells(seeds: int, steps: int, quick: bool) -> dict[str, list[str]]:
-    """{cell name: config overrides}."""
+    """{cell name: config overrides} (of the default config, or of `smoke` with --quick)."""
     base = ["updates_per_chunk=4", "checkpoint_every=4"] if quick else []
-    base = (["--config", "smoke"] if quick else []) + base
     out = {}
     for s in range(seeds):
         for i, w in enumerate(TRAIN_GRID):
@@ -61,14 +60,8 @@ def cells(seeds: int, steps: int, quick: bool) -> dict[str, list[str]]:
     return out
 
 
-def load_config(overrides: list[str]) -> jconfig.Config:
-    path = overrides[1] if overrides[:1] == ["--config"] else None
-    return jconfig.load(path, overrides[2:] if path else overrides)
-
-
-def run_cell(name: str, overrides: list[str], runs: Path, episodes: int) -> dict:
+def run_cell(name: str, config: jconfig.Config, runs: Path, episodes: int) -> dict:
     """Train (or resume) and evaluate one cell; returns and keeps its record."""
-    config = load_config(overrides)
     run_dir, record_path = runs / name, runs / name / "cell.json"
     if record_path.exists():
         record = json.loads(record_path.read_text())
@@ -199,7 +192,8 @@ def main() -> None:
                 records[name] = json.loads(path.read_text())
             continue
         fresh = not (runs / name / "cell.json").exists()
-        records[name] = run_cell(name, overrides, runs, args.episodes)
+        config = jconfig.load("smoke" if args.quick else None, overrides)
+        records[name] = run_cell(name, config, runs, args.episodes)
         done_now += fresh
         left = len(grid) - k - 1
         eta = (time.perf_counter() - start) / max(done_now, 1) * left if done_now else 0
