@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import functools
 import json
 import math
 import tomllib
@@ -169,13 +170,21 @@ class ConfigError(ValueError):
 
 
 # ------------------------------------------------------------------------------ key handling
+@functools.lru_cache(maxsize=None)
 def _fields(cls) -> dict[str, Any]:
     hints = typing.get_type_hints(cls)
     return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
 
 
 def _param_fields() -> dict[str, Any]:
-    return {f.name: getattr(EnvParams(), f.name) for f in dataclasses.fields(EnvParams)}
+    """{EnvParams field: default value} (a copy: the defaults are made once per process)."""
+    return dict(_param_defaults())
+
+
+@functools.lru_cache(maxsize=None)
+def _param_defaults() -> dict[str, Any]:
+    defaults = EnvParams()
+    return {f.name: getattr(defaults, f.name) for f in dataclasses.fields(EnvParams)}
 
 
 def all_keys() -> list[str]:

@@ -198,18 +198,22 @@ class _Architecture(tuple):
     @classmethod
     def of(cls, config: Config, action_size: int, num_rewards: int) -> "_Architecture":
         num_weights = num_rewards if config.weights == "conditioned" else 0
-        return cls((config.rnn, config.cell, config.fc_size, config.rnn_size, config.activation,
+        # Only the actor's own layers count: rnn="both" and "actor" give the same actor, as do
+        # "critic" and "none", so their policies share one compiled act and rollout.
+        recurrent = config.rnn in ("both", "actor")
+        return cls(("actor" if recurrent else "none", config.cell if recurrent else None,
+                    config.fc_size, config.rnn_size if recurrent else 0, config.activation,
                     config.init_log_std, action_size, num_weights))
 
     @property
     def cell(self) -> str | None:
-        return self[1] if self[0] in ("both", "actor") else None
+        return self[1]
 
 
 @functools.lru_cache(maxsize=None)
 def _step_function(arch: _Architecture, deterministic: bool) -> Callable:
     rnn, cell, fc_size, rnn_size, activation, init_log_std, action_size, num_weights = arch
-    config = Config(rnn=rnn, cell=cell, fc_size=fc_size, rnn_size=rnn_size,
+    config = Config(rnn=rnn, cell=cell or "lstm", fc_size=fc_size, rnn_size=rnn_size or 1,
                     activation=activation, init_log_std=init_log_std)
     actor = make_agent(config, 1, action_size).actor
 

@@ -17,10 +17,12 @@ update appears exactly once. At most one checkpoint interval of updates is recom
 from __future__ import annotations
 
 import importlib.util
+import json
 import math
 import signal
 import sys
 import time
+from collections import OrderedDict
 from datetime import datetime
 from pathlib import Path
 
@@ -81,6 +83,25 @@ class Chunk:
         if message:
             raise NonFiniteError(message.splitlines()[0])
         return out
+
+
+_COMPILED: OrderedDict[str, Chunk] = OrderedDict()  # least recently used first
+
+
+def compiled_chunk(trainer: Trainer, mode: str, num_updates: int, state: RunnerState) -> Chunk:
+    """The Chunk of `trainer`'s config, compiled once per process for every run that differs
+    only in its seed (the seeds of an experiment grid): the program never reads the seed,
+    which enters through the state."""
+    tree = trainer.config.to_dict()
+    tree.pop("seed")
+    key = json.dumps([tree, mode, num_updates], sort_keys=True)
+    if key in _COMPILED:
+        _COMPILED.move_to_end(key)
+    else:
+        _COMPILED[key] = Chunk(trainer, mode, num_updates, state)
+        while len(_COMPILED) > 8:
+            _COMPILED.popitem(last=False)
+    return _COMPILED[key]
 
 
 class NonFiniteError(RuntimeError):
@@ -175,9 +196,10 @@ def run_training(config_path: str | None, overrides: list[str], out: str | None 
 
 
 def run(config: Config, run_dir: str | Path, resume: bool = False, progress: bool = True,
-        max_updates: int | None = None) -> int:
+        max_updates: int | None = None, learning_curve: bool = True) -> int:
     """Train `config` in `run_dir` to completion (or until interrupted, or until
     `max_updates` more updates are done, e.g. to fit a time slot: then it saves and exits 0).
+    learning_curve=False leaves out learning_curve.png (a grid of many runs draws its own).
 
     Returns 0 when done or stopped as asked, 3 when training went non-finite, 4 when a
     checkpoint or metrics write failed, 130 when interrupted; raises ConfigError or
@@ -191,7 +213,7 @@ def run(config: Config, run_dir: str | Path, resume: bool = False, progress: boo
     finally:
         session.close()
     if code == 0 and session.done_updates == config.num_updates:
-        _finish(session.run_dir, config, session.elapsed, session.compile_s)
+        _finish(session.run_dir, config, session.elapsed, session.compile_s, learning_curve)
     elif code == 0:
         print(f"stopped after {session.done_updates}/{config.num_updates} updates as asked; "
               f"continue with:\n  python -m jaxuav.train --resume {session.run_dir}")
@@ -291,7 +313,7 @@ class TrainingRun:
                     n = min(config.updates_per_chunk, stop_at - self.done_updates)
                     if n not in chunks:
                         t0 = time.perf_counter()
-                        chunks[n] = Chunk(self.trainer, self.mode, n, self.state)
+                        chunks[n] = compiled_chunk(self.trainer, self.mode, n, self.state)
                         self.compile_s += time.perf_counter() - t0
                     problem, metrics, steps_per_s = self._run_chunk(chunks[n], n)
                     if problem:
@@ -387,7 +409,8 @@ def _advance(bar, n: int, metrics: dict, steps_per_s: float, env_steps: int) -> 
     bar.update(n)
 
 
-def _finish(run_dir: Path, config: Config, elapsed: float, compile_s: float) -> None:
+def _finish(run_dir: Path, config: Config, elapsed: float, compile_s: float,
+            learning_curve: bool = True) -> None:
     from jaxuav.learning_curve import plot_learning_curve
 
     rows = rundir.read_metrics(run_dir / rundir.METRICS)
@@ -406,7 +429,8 @@ def _finish(run_dir: Path, config: Config, elapsed: float, compile_s: float) -> 
         "mean_steps_per_s": float(np.mean([r["steps_per_s"] for r in rows])),
     }
     rundir.write_json(run_dir / rundir.SUMMARY, summary)
-    plot_learning_curve(rows, run_dir / "learning_curve.png")
+    if learning_curve:
+        plot_learning_curve(rows, run_dir / "learning_curve.png")
     f = summary["final"]
     print(f"done in {elapsed:.0f} s ({compile_s:.0f} s compiling). Final (last {last_updates} updates): return "
           f"{f['return']:+.3f}, UAVs at target {f['success_rate']:.1%}, crashed "

@@ -8,6 +8,13 @@ A policy is `policy_fn(key, obs) -> action` for one env: obs (N, obs_size), acti
 the form `policy_fn(key, obs, carry, done) -> (action, carry)`, where done (N,) bool is the
 previous step's done (all True on an episode's first observation): reset the carry there.
 
+A planner that needs the env's state rather than its observation (e.g. the PSO baseline) passes
+`with_state=True`: the policy then also receives the state of the env given to rollout_stats /
+rollout_episode (not of the AutoResetWrapper that rollout_stats adds), as a last argument:
+`policy_fn(key, obs, state)` or `policy_fn(key, obs, carry, done, state)`. Everything else, keys
+included, is unchanged, so every policy flies the same scenarios (reset keys, gusts) for the same
+evaluation key; with the flag off the compiled programs are the ones without it.
+
 policy_fn is a static argument of the compiled rollout: pass the same function object to reuse
 it. To evaluate new network weights without recompiling, pass
 `jax.tree_util.Partial(apply_fn, weights)`; its arrays are traced, only apply_fn is static.
@@ -26,8 +33,9 @@ from jax.tree_util import Partial
 from jaxuav.env import AutoResetWrapper
 
 
-def _stateless(policy: Callable, key: jax.Array, obs: jax.Array, carry: Any, done: jax.Array):
-    return policy(key, obs), carry
+def _stateless(policy: Callable, key: jax.Array, obs: jax.Array, carry: Any, done: jax.Array,
+               *state: Any):
+    return policy(key, obs, *state), carry
 
 
 def _as_recurrent(policy_fn: Callable, init_carry: Any) -> tuple[Partial, Any]:
@@ -38,9 +46,9 @@ def _as_recurrent(policy_fn: Callable, init_carry: Any) -> tuple[Partial, Any]:
     return Partial(_stateless, policy), ()
 
 
-@partial(jax.jit, static_argnames=("env", "num_episodes"))
+@partial(jax.jit, static_argnames=("env", "num_episodes", "with_state"))
 def _rollout_stats(env, policy: Partial, key: jax.Array, num_episodes: int, params: Any,
-                   init_carry: Any) -> dict[str, jax.Array]:
+                   init_carry: Any, with_state: bool = False) -> dict[str, jax.Array]:
     wrapped = AutoResetWrapper(env)
     k_reset, key = jax.random.split(key)
     obs, state = jax.vmap(wrapped.reset, (0, None))(jax.random.split(k_reset, num_episodes),
@@ -57,7 +65,11 @@ def _rollout_stats(env, policy: Partial, key: jax.Array, num_episodes: int, para
     def body(loop):
         key, obs, state, carry, done, stats, recorded = loop
         key, k_act, k_step = jax.random.split(key, 3)
-        action, carry = jax.vmap(policy)(jax.random.split(k_act, num_episodes), obs, carry, done)
+        k_acts = jax.random.split(k_act, num_episodes)
+        if with_state:
+            action, carry = jax.vmap(policy)(k_acts, obs, carry, done, state.env_state)
+        else:
+            action, carry = jax.vmap(policy)(k_acts, obs, carry, done)
         obs, state, _, done, info = jax.vmap(wrapped.step, (0, 0, 0, None))(
             jax.random.split(k_step, num_episodes), state, action, params)
         first = info["episode_done"] & ~recorded
@@ -71,7 +83,8 @@ def _rollout_stats(env, policy: Partial, key: jax.Array, num_episodes: int, para
 
 
 def rollout_stats(env, policy_fn: Callable, key: jax.Array, num_episodes: int,
-                  params: Any, init_carry: Any = None) -> dict[str, np.ndarray]:
+                  params: Any, init_carry: Any = None, *, with_state: bool = False
+                  ) -> dict[str, np.ndarray]:
     """Run num_episodes independent episodes of `env` to their end under policy_fn.
 
     Episodes run in parallel (vmap) inside one compiled while-loop, which stops once every
@@ -82,15 +95,16 @@ def rollout_stats(env, policy_fn: Callable, key: jax.Array, num_episodes: int,
       that arrived / crashed; "success" (E,) bool, all arrived; "length" (E,) int steps; and
       each of env.episode_metrics by name, (E, *shape) (for UAVEnv: crashes by cause,
       coverage, min_separation, fence_contacts, path_length, arrival_step).
+    with_state: also pass the env's state to policy_fn (see the module docstring).
     """
     policy, carry = _as_recurrent(policy_fn, init_carry)
-    stats = _rollout_stats(env, policy, key, num_episodes, params, carry)
+    stats = _rollout_stats(env, policy, key, num_episodes, params, carry, with_state=with_state)
     return {name: np.asarray(value) for name, value in jax.device_get(stats).items()}
 
 
 def rollout_episode(env, policy_fn: Callable, key: jax.Array, params: Any,
-                    num_steps: int | None = None, init_carry: Any = None
-                    ) -> tuple[dict[str, np.ndarray], Any]:
+                    num_steps: int | None = None, init_carry: Any = None, *,
+                    with_state: bool = False) -> tuple[dict[str, np.ndarray], Any]:
     """One episode of the raw env, for pictures and waypoints; policy_fn as in rollout_stats.
 
     Runs num_steps steps (default params.max_steps), stopping the record where the episode ends.
@@ -98,10 +112,11 @@ def rollout_episode(env, policy_fn: Callable, key: jax.Array, params: Any,
     traj["crashed"] (T + 1, N) bool; traj["reward"] (T,) team reward; traj["components"] (T, 3)
     r_time, r_safety, r_coverage (unweighted); traj["coverage"] (T,);
     T = episode length. final_state is the EnvState at the end of the episode (numpy leaves).
+    with_state: also pass the env's state to policy_fn (see the module docstring).
     """
     policy, carry = _as_recurrent(policy_fn, init_carry)
     num_steps = int(params.max_steps) if num_steps is None else num_steps
-    record, final = _episode(env, policy, key, params, carry, num_steps)
+    record, final = _episode(env, policy, key, params, carry, num_steps, with_state=with_state)
     record, final = jax.device_get((record, final))
     length = int(record["length"])
     traj = {
@@ -115,9 +130,9 @@ def rollout_episode(env, policy_fn: Callable, key: jax.Array, params: Any,
     return traj, final
 
 
-@partial(jax.jit, static_argnames=("env", "num_steps"))
+@partial(jax.jit, static_argnames=("env", "num_steps", "with_state"))
 def _episode(env, policy: Partial, key: jax.Array, params: Any, init_carry: Any,
-             num_steps: int):
+             num_steps: int, with_state: bool = False):
     k_reset, key = jax.random.split(key)
     obs, state = env.reset(k_reset, params)
     done = jnp.ones(env.num_agents, bool)
@@ -125,7 +140,10 @@ def _episode(env, policy: Partial, key: jax.Array, params: Any, init_carry: Any,
     def step(loop, k):
         obs, state, carry, done, over = loop
         k_act, k_step = jax.random.split(k)
-        action, carry = policy(k_act, obs, carry, done)
+        if with_state:
+            action, carry = policy(k_act, obs, carry, done, state)
+        else:
+            action, carry = policy(k_act, obs, carry, done)
         obs, new_state, reward, done, info = env.step(k_step, state, action, params)
         # After the end, hold the final state (the raw env would keep counting time).
         new_state = jax.tree.map(lambda a, b: jnp.where(over, a, b), state, new_state)

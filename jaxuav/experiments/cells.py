@@ -1,0 +1,189 @@
+"""The kinds of cell the experiments are made of: train-and-evaluate, and fly a frozen policy.
+
+Every evaluation flies `episodes` episodes on the scenarios of `jax.random.key(eval_seed)`
+(held out: training draws its scenarios from the training seed), so every policy of every
+cell meets the same scenarios of a scene.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from jaxuav import config as jconfig
+from jaxuav import rundir
+from jaxuav.baselines import random_policy, reference_policy
+from jaxuav.evaluation import rollout_stats
+from jaxuav.evaluation.summary import summarise
+from jaxuav.experiments.grid import Cell, differences
+from jaxuav.policy import Policy
+from jaxuav.registry import config_defaults, make_env
+from jaxuav.runner import run
+from jaxuav.safety import Shielded
+
+EVAL_SEED = 1000
+CURVE_KEYS = ("return", "success_rate", "crash_rate", "coverage", "episode_length")
+
+
+class CellFailed(RuntimeError):
+    """A cell's work stopped (training exited non-zero); rerunning resumes it."""
+
+
+def changed_keys(config: jconfig.Config, base: jconfig.Config) -> dict:
+    """{dotted key: value} where `config` differs from `base`, the seed left out, and the
+    values a changed env.scenario implies left out too (its name says them)."""
+    def flat(c):
+        tree = jconfig._flatten(c.to_dict())
+        params = tree.pop("env.params")
+        return {**tree, **{f"env.{k}": v for k, v in params.items()}}
+
+    a, b = flat(config), flat(base)
+    implied = config_defaults(config.env.scenario) if a["env.scenario"] != b["env.scenario"] \
+        else {}
+    return {k: v for k, v in sorted(a.items())
+            if k != "seed" and b.get(k) != v and implied.get(k, object()) != v}
+
+
+def train_cell(base: jconfig.Config, overrides: list[str], seed: int, episodes: int) -> Cell:
+    """Train one seed of `base` with `overrides`, then evaluate its mean action.
+
+    Name: the keys that differ from `base` and the seed, e.g. "critic=local,env.num_uavs=2-s0"
+    ("base-s0" for the base config itself)."""
+    config = jconfig.override(base, [*overrides, f"seed={seed}"])
+    changed = changed_keys(config, base)
+    name = ",".join(f"{k}={_short(v)}" for k, v in changed.items()) or "base"
+    cost = config.total_timesteps * (config.env.num_uavs + 4) / 8  # UAV-steps, plus overhead
+    spec = {"kind": "train", "config": config.to_dict(), "episodes": episodes,
+            "eval_seed": EVAL_SEED}
+    return Cell(f"{name}-s{seed}", spec, _train_and_evaluate, cost / 1e6)
+
+
+def _short(v) -> str:
+    return json.dumps(v, separators=(",", ":")).strip('"')
+
+
+def _train_and_evaluate(spec: dict, cell_dir: Path) -> dict:
+    config = jconfig.from_dict(spec["config"])
+    run_dir = cell_dir / "run"
+    resume = (run_dir / rundir.CONFIG).exists()
+    if resume:
+        saved = json.loads((run_dir / rundir.CONFIG).read_text())
+        diff = differences(saved, spec["config"])
+        if diff:
+            raise CellFailed(f"{run_dir}: an interrupted run with another config "
+                             f"({'; '.join(diff[:5])}); remove it to redo the cell")
+    code = run(config, run_dir, resume=resume, progress=False, learning_curve=False)
+    if code != 0:
+        raise CellFailed(f"{run_dir}: training exited with code {code}; rerun to resume it")
+    rows = rundir.read_metrics(run_dir / rundir.METRICS)
+    summary = json.loads((run_dir / rundir.SUMMARY).read_text())
+    policy = Policy.load(run_dir)
+    return {
+        "eval": fly_policy(policy, None, spec["episodes"], spec["eval_seed"], shielded=False),
+        "curve": {"env_steps": [r["env_steps"] for r in rows],
+                  **{k: [r[k] for r in rows] for k in CURVE_KEYS}},
+        # Compute seconds of training summed over every invocation that trained a part of
+        # it (a resumed cell is counted whole, compile excluded); the last invocation's
+        # compile time.
+        "train_s": float(sum(config.env_steps_per_update / r["steps_per_s"] for r in rows)),
+        "compile_s": summary["compile_s"],
+    }
+
+
+def fly_cell(trained: Cell, scene: str, shielded: bool, episodes: int) -> Cell:
+    """Fly the frozen policy of training cell `trained` on `scene` (through the safety filter
+    if `shielded`); its result is the evaluation summary."""
+    spec = {"kind": "fly", "policy": trained.name, "policy_config": trained.spec["config"],
+            "scene": scene, "shielded": shielded, "episodes": episodes,
+            "eval_seed": EVAL_SEED}
+    return Cell(f"fly-{trained.name}-on-{scene}{'-filtered' if shielded else ''}", spec,
+                _fly, 0.02 * episodes / 1000)
+
+
+@functools.lru_cache(maxsize=16)
+def frozen_policy(run_dir: Path) -> Policy:
+    """The final policy of a finished training cell, loaded once per process (it flies on
+    every scene)."""
+    return Policy.load(run_dir)
+
+
+def _fly(spec: dict, cell_dir: Path) -> dict:
+    policy = frozen_policy(cell_dir.parent / spec["policy"] / "run")
+    return fly_policy(policy, spec["scene"], spec["episodes"], spec["eval_seed"],
+                      spec["shielded"])
+
+
+def baseline_cell(kind: str, base: jconfig.Config, scene: str, episodes: int,
+                  shielded: bool = False, pso_config=None) -> Cell:
+    """Fly a non-learning planner (reference, pso, random) on `scene` with the team size and
+    episode length of `base`; its result is the evaluation summary."""
+    config = jconfig.override(base, scene_overrides(scene) + _keep_size(base))
+    spec = {"kind": "baseline", "planner": kind, "config": config.to_dict(), "scene": scene,
+            "shielded": shielded, "episodes": episodes, "eval_seed": EVAL_SEED,
+            **({"pso": asdict(pso_config)} if kind == "pso" else {})}
+    n = config.env.num_uavs
+    cost = (0.5 * n / 4 if kind == "pso" else 0.02) * episodes / 1000
+    return Cell(f"{kind}{'-filtered' if shielded else ''}-on-{scene}-n{n}", spec, _baseline,
+                cost)
+
+
+def _baseline(spec: dict, cell_dir: Path) -> dict:
+    config = jconfig.from_dict(spec["config"])
+    pso = None
+    if spec["planner"] == "pso":
+        from jaxuav.baselines.pso import PSOConfig
+
+        pso = PSOConfig(**spec["pso"])
+    return fly_baseline(spec["planner"], config, spec["episodes"], spec["eval_seed"],
+                        spec["shielded"], pso)
+
+
+def scene_overrides(scene: str) -> list[str]:
+    """Overrides that fly a config on the named scenario (its shapes and params as well:
+    a config's own env.* values would otherwise override the scenario's)."""
+    return [f"env.scenario={scene}", *(f"{k}={json.dumps(v)}" for k, v in
+                                       config_defaults(scene).items())]
+
+
+def fly_policy(policy: Policy, scene: str | None, episodes: int, eval_seed: int,
+               shielded: bool) -> dict:
+    """Summary (means and CIs over episodes) of the policy's mean action on `scene` (None:
+    the scene it was trained on), bare or through the safety filter."""
+    config = policy.config if scene is None else jconfig.override(
+        policy.config, scene_overrides(scene) + _keep_size(policy.config))
+    env = make_env(config)
+    omega = policy.weights()
+    params = policy.env_params_for(config.env_params(), omega)
+    flown = policy.shielded_env(env) if shielded else env
+    stats = rollout_stats(flown, policy.rollout_fn(True, omega), jax.random.key(eval_seed),
+                          episodes, params, init_carry=policy.init_hidden(env.num_agents))
+    return summarise(stats, env.num_agents, float(params.dt))
+
+
+def _keep_size(config: jconfig.Config) -> list[str]:
+    """Every scene keeps the config's episode length (the quick configs fly short ones)."""
+    return [f"env.max_steps={config.env_params().max_steps}"]
+
+
+def fly_baseline(kind: str, config: jconfig.Config, episodes: int, eval_seed: int,
+                 shielded: bool = False, pso_config=None) -> dict:
+    """Summary of a non-learning planner (reference, pso, random) flying `config`'s env, the
+    reference optionally through the safety filter (with the config's filter settings)."""
+    env, params = make_env(config), config.env_params()
+    key = jax.random.key(eval_seed)
+    if kind == "pso":
+        from jaxuav.baselines.pso import pso_rollout_stats
+
+        stats = pso_rollout_stats(env, params, key, episodes, pso_config)
+    else:
+        fn = reference_policy(env, params) if kind == "reference" else \
+            random_policy(env.action_size)
+        flown = Shielded(env, config.shield_params()) if shielded else env
+        stats = rollout_stats(flown, fn, key, episodes, params)
+    return summarise({k: np.asarray(v) for k, v in stats.items()}, env.num_agents,
+                     float(params.dt))

@@ -1,0 +1,124 @@
+"""rnn-placement (paper Fig. 6): where the recurrent layers go, with full and reduced sensing.
+
+rnn = none | actor | critic | both with LSTM cells, and GRU cells at the best LSTM placement
+(the highest mean evaluation return; its cells appear once every LSTM cell of that sensing is
+done), at 4 UAVs, at least 5 seeds each, under two observations:
+  default  the default sensing (16 range rays, 50 m sensing radius);
+  reduced  UAV-reduced-sensing-v0: no range rays and a 20 m sensing radius, so a UAV sees an
+           obstacle or a neighbour only when close and must remember what it has passed.
+One check: none and both under reduced sensing, seed 0, twice the steps.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from jaxuav.experiments import report as rp
+from jaxuav.experiments.cells import scene_overrides
+from jaxuav.experiments.experiment import Context, Experiment, missing, results_of
+
+PLACEMENTS = ("none", "actor", "critic", "both")
+SENSING = {"default": [], "reduced": scene_overrides("UAV-reduced-sensing-v0")}
+MIN_SEEDS = 5
+
+
+class RNNPlacement(Experiment):
+    name = "rnn-placement"
+    about = "paper Fig. 6: no RNN / actor / critic / both (LSTM), GRU at the best placement"
+
+    def lstm_groups(self, ctx: Context) -> dict[tuple[str, str], list]:
+        return {(sensing, p): [ctx.train([*extra, f"rnn={p}", "cell=lstm"], s)
+                               for s in range(ctx.num_seeds(MIN_SEEDS))]
+                for sensing, extra in SENSING.items() for p in PLACEMENTS}
+
+    def best(self, ctx: Context, records: dict, sensing: str) -> str | None:
+        """The LSTM placement with the highest mean return, once all its cells are done."""
+        groups = self.lstm_groups(ctx)
+        if any(missing(records, groups[(sensing, p)]) for p in PLACEMENTS):
+            return None
+        means = {p: np.mean([rp.score(r["eval"], "return")
+                             for r in results_of(records, groups[(sensing, p)])])
+                 for p in PLACEMENTS if p != "none"}
+        return max(means, key=means.get)
+
+    def gru_groups(self, ctx, records) -> dict[tuple[str, str], list]:
+        out = {}
+        for sensing, extra in SENSING.items():
+            p = self.best(ctx, records, sensing)
+            if p is not None:
+                out[(sensing, f"gru-{p}")] = [ctx.train([*extra, f"rnn={p}", "cell=gru"], s)
+                                              for s in range(ctx.num_seeds(MIN_SEEDS))]
+        return out
+
+    def check_cells(self, ctx) -> dict[str, object]:
+        return {p: ctx.train([*SENSING["reduced"], f"rnn={p}", "cell=lstm",
+                              f"total_timesteps={2 * ctx.steps}"], 0) for p in ("none", "both")}
+
+    def cells(self, ctx, records):
+        groups = {**self.lstm_groups(ctx), **self.gru_groups(ctx, records)}
+        order = [cells[s] for s in range(max(map(len, groups.values())))
+                 for cells in groups.values() if s < len(cells)]
+        return order + list(self.check_cells(ctx).values())
+
+    def report(self, ctx, records):
+        groups = {**self.lstm_groups(ctx), **self.gru_groups(ctx, records)}
+        evals = {g: [r["eval"] for r in results_of(records, c)] for g, c in groups.items()}
+
+        def scores(g, key="return"):
+            return [rp.score(e, key) for e in evals.get(g, [])]
+
+        md, data = [], {"tables": {}, "answers": {}, "best_lstm_placement": {}}
+        for sensing in SENSING:
+            rows = {_label(p): rp.group_metrics(evals[(s, p)]) for (s, p) in groups
+                    if s == sensing and evals[(s, p)]}
+            seeds = {_label(p): len(evals[(s, p)]) for (s, p) in groups
+                     if s == sensing and evals[(s, p)]}
+            best = self.best(ctx, records, sensing)
+            answers = {f"{p} - none": rp.welch(scores((sensing, p)), scores((sensing, "none")))
+                       for p in PLACEMENTS[1:]}
+            if best:
+                answers[f"gru-{best} - {best}"] = rp.welch(scores((sensing, f"gru-{best}")),
+                                                          scores((sensing, best)))
+            md += [f"### {sensing} sensing\n", rp.metrics_table(rows, seeds, "RNN placement"),
+                   "", "| difference in return (Welch 95%) | value | verdict |",
+                   "|---|---|---|"]
+            md += [f"| {k} | {rp.fmt(d, '+.3f')} | "
+                   f"{rp.verdict(d, 'first better', 'second better')} |"
+                   for k, d in answers.items()]
+            md.append(f"\nbest LSTM placement by mean return: {best or 'pending (cells missing)'}"
+                      "\n")
+            data["tables"][sensing] = rows
+            data["seeds"] = {**data.get("seeds", {}), sensing: seeds}
+            data["answers"][sensing] = answers
+            data["best_lstm_placement"][sensing] = best
+        checks = self.check_cells(ctx)
+        one_x = self.lstm_groups(ctx)
+        md += [f"Check, reduced sensing, seed 0: {ctx.steps:,} against {2 * ctx.steps:,} env "
+               "steps (return, at target)\n", "| rnn | 1x | 2x |", "|---|---|---|"]
+        data["check"] = {}
+        for p, cell in checks.items():
+            first = one_x[("reduced", p)][0]
+            pair = [records[c.name]["result"]["eval"] if c.name in records else None
+                    for c in (first, cell)]
+            data["check"][p] = pair
+            md.append(f"| {p} | {rp.pair(pair[0])} | {rp.pair(pair[1])} |")
+        every = [c for cells in groups.values() for c in cells] + list(checks.values())
+        gone = missing(records, every)
+        if gone:
+            md += ["", f"Missing cells ({len(gone)}): {', '.join(gone)}"]
+        data["missing"] = gone
+        panels = {f"{s} sensing": {_label(p): [r["curve"] for r in results_of(records, c)]
+                                   for (s2, p), c in groups.items() if s2 == s}
+                  for s in SENSING}
+        rp.plot_curves(panels, [("return", "return"), ("success_rate", "UAVs at target")],
+                       ctx.report_dir / "rnn-placement.png",
+                       "Recurrent layers: where they go (training curves)")
+        data["figures"] = ["rnn-placement.png"]
+        return "\n".join(md), data
+
+
+def _label(placement: str) -> str:
+    if placement.startswith("gru-"):
+        return f"GRU in {placement[4:]}"
+    return "no RNN" if placement == "none" else f"LSTM in {placement}"
+

@@ -1,0 +1,131 @@
+"""test-stage (paper Fig. 8): the frozen policies, the classical planners and random actions
+on the same held-out scenes, including scenes none of them trained on.
+
+Policies: every default-sensing group of ctde-vs-independent and rnn-placement at the base
+team size (MAPPO with LSTM in both, independent critics, no RNN, LSTM in the actor or critic
+only, GRU at the best placement), each with all its seeds and with its best seed (the highest
+evaluation return on the training scene), and MAPPO through the safety filter; the reference
+controller (bare and filtered), the particle-swarm planner and uniform random actions.
+Scenes: UAV-v0 (the training scene), UAV-dense-v0 (16 obstacles), UAV-windy-v0 (gusts and
+cross-wind) and UAV-8-v0 (twice the UAVs the policies were trained with).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+
+from jaxuav.experiments import report as rp
+from jaxuav.experiments.cells import EVAL_SEED, baseline_cell, fly_cell
+from jaxuav.experiments.ctde import CTDEvsIndependent
+from jaxuav.experiments.experiment import Context, Experiment, missing
+from jaxuav.experiments.rnn import RNNPlacement
+
+SCENES = ("UAV-v0", "UAV-dense-v0", "UAV-windy-v0", "UAV-8-v0")
+BASELINE_LABELS = {("reference", False): "reference controller",
+                   ("reference", True): "reference + safety filter",
+                   ("pso", False): "particle swarm (PSO)", ("random", False): "random"}
+
+
+class TestStage(Experiment):
+    name = "test-stage"
+    about = "paper Fig. 8: frozen policies, reference, PSO and random on held-out scenes"
+
+    def policy_groups(self, ctx: Context, records: dict) -> dict[str, list]:
+        """{label: training cells}, from the other experiments (shared cells)."""
+        n = ctx.base().env.num_uavs
+        ctde = CTDEvsIndependent().groups(ctx)
+        rnn = RNNPlacement()
+        lstm = rnn.lstm_groups(ctx)
+        groups = {"MAPPO (CTDE, LSTM in both)": lstm[("default", "both")],
+                  "independent critics": ctde[(n, "local")],
+                  "no RNN": lstm[("default", "none")],
+                  "LSTM in actor only": lstm[("default", "actor")],
+                  "LSTM in critic only": lstm[("default", "critic")]}
+        gru = rnn.gru_groups(ctx, records)
+        for (sensing, p), cells in gru.items():
+            if sensing == "default":
+                groups[f"GRU in {p[4:]}"] = cells
+        return groups
+
+    def fly_cells(self, ctx, records) -> dict[tuple[str, str, bool], list]:
+        """{(group, scene, filtered): fly cells}, for the trained cells that exist."""
+        out = {}
+        for label, cells in self.policy_groups(ctx, records).items():
+            for shielded in ((False, True) if label.startswith("MAPPO") else (False,)):
+                for scene in SCENES:
+                    out[(label, scene, shielded)] = [
+                        fly_cell(c, scene, shielded, ctx.episodes) for c in cells]
+        return out
+
+    def baseline_cells(self, ctx) -> dict[tuple[str, bool, str], object]:
+        return {(kind, shielded, scene): baseline_cell(kind, ctx.base(), scene, ctx.episodes,
+                                                       shielded, ctx.pso_config())
+                for (kind, shielded) in BASELINE_LABELS for scene in SCENES}
+
+    def cells(self, ctx, records):
+        training = [c for cells in self.policy_groups(ctx, records).values() for c in cells]
+        flying = [f for cells in self.fly_cells(ctx, records).values() for f in cells
+                  if f.spec["policy"] in records]
+        return [*self.baseline_cells(ctx).values(), *training, *flying]
+
+    def report(self, ctx, records):
+        groups = self.policy_groups(ctx, records)
+        fly = self.fly_cells(ctx, records)
+        base = self.baseline_cells(ctx)
+        md, data = [], {"scenes": {}, "best_seed": {}}
+        bars = {}
+        for scene in SCENES:
+            rows, seeds = {}, {}
+            for (label, sc, shielded), cells in fly.items():
+                if sc != scene:
+                    continue
+                name = label + (" + safety filter" if shielded else "")
+                done = [c for c in cells if c.name in records]
+                if not done:
+                    continue
+                rows[f"{name}, all seeds"] = rp.group_metrics(
+                    [records[c.name]["result"] for c in done])
+                seeds[f"{name}, all seeds"] = len(done)
+                best = self._best(groups[label], records)
+                if best is not None and best < len(cells) and cells[best].name in records:
+                    rows[f"{name}, best seed ({best})"] = _episode_cis(
+                        records[cells[best].name]["result"])
+                    seeds[f"{name}, best seed ({best})"] = 1
+                    data["best_seed"][label] = best
+            for (kind, shielded, sc), cell in base.items():
+                if sc == scene and cell.name in records:
+                    rows[BASELINE_LABELS[(kind, shielded)]] = _episode_cis(
+                        records[cell.name]["result"])
+                    seeds[BASELINE_LABELS[(kind, shielded)]] = "-"
+            bars[scene] = {k: v for k, v in rows.items() if "best seed" not in k}
+            md += [f"### {scene}\n", rp.metrics_table(rows, seeds), ""]
+            data["scenes"][scene] = rows
+        md.insert(0, f"Mean action, {ctx.episodes} episodes per policy on the scenarios of "
+                     f"evaluation key {EVAL_SEED}. 'all seeds': mean and 95% t-interval over "
+                     "training seeds; a single policy (best seed, planners): 95% interval "
+                     "over episodes. Every policy was trained on UAV-v0 with "
+                     f"{ctx.base().env.num_uavs} UAVs.\n")
+        rp.plot_bars(bars, [("return", "return"), ("success_rate", "UAVs at target"),
+                            ("crash_rate", "UAVs crashed"), ("coverage", "ground covered")],
+                     ctx.report_dir / "test-stage.png", "Test stage: all policies, all scenes")
+        every = [*base.values(), *(c for cells in groups.values() for c in cells),
+                 *(f for cells in fly.values() for f in cells)]
+        gone = missing(records, every)
+        if gone:
+            md += [f"Missing cells ({len(gone)}): {', '.join(gone)}"]
+        data.update(missing=gone, figures=["test-stage.png"], pso=asdict(ctx.pso_config()))
+        return "\n".join(md), data
+
+    @staticmethod
+    def _best(cells, records) -> int | None:
+        """Index of the training cell with the highest evaluation return (all must exist)."""
+        if missing(records, cells):
+            return None
+        returns = [rp.score(records[c.name]["result"]["eval"], "return") for c in cells]
+        return max(range(len(cells)), key=returns.__getitem__)
+
+
+def _episode_cis(summary: dict) -> dict:
+    """The metrics of one evaluation, with their intervals over episodes."""
+    return {k: summary.get(k) for k, _, _ in rp.METRICS}
+

@@ -1,0 +1,144 @@
+"""The experiments runner: --quick of every experiment, resume, refusal of foreign folders."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+
+import pytest
+
+from jaxuav import config as jconfig
+from jaxuav.experiments import EXPERIMENTS
+from jaxuav.experiments.__main__ import main
+from jaxuav.experiments.cells import train_cell
+from jaxuav.experiments.grid import Cell, GridError, Store, run_all
+from jaxuav.runner import run
+
+FIGURES = {"ctde-vs-independent": "ctde-vs-independent.png",
+           "rnn-placement": "rnn-placement.png", "test-stage": "test-stage.png",
+           "planning-speed": "planning-speed.png"}
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    """Every experiment at --quick size, into one results folder (cells are shared), as a
+    user runs it. Its ~70 tiny programs cost more to compile than to run, so this process
+    compiles with XLA's backend optimisation off (about half the compile time)."""
+    out = tmp_path_factory.mktemp("experiments")
+    env = {**os.environ, "XLA_FLAGS": os.environ.get("XLA_FLAGS", "") +
+           " --xla_backend_optimization_level=0"}
+    done = subprocess.run([sys.executable, "-m", "jaxuav.experiments", "all", "--quick",
+                           "--out", str(out)], env=env, capture_output=True, text=True)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    return out
+
+
+def _intervals(tree):
+    """Every {"mean", "ci95"} in a JSON tree."""
+    if isinstance(tree, dict):
+        if "mean" in tree and "ci95" in tree:
+            yield tree
+        for v in tree.values():
+            yield from _intervals(v)
+    elif isinstance(tree, list):
+        for v in tree:
+            yield from _intervals(v)
+
+
+@pytest.mark.parametrize("name", list(EXPERIMENTS))
+def test_quick_writes_every_table_and_figure(quick, name):
+    report = quick / name
+    data = json.loads((report / "results.json").read_text())
+    assert data["missing"] == [], f"{name}: cells missing after a complete quick run"
+    assert (report / FIGURES[name]).stat().st_size > 10_000
+    md = (report / "results.md").read_text()
+    assert "Missing cells" not in md and "| " in md
+    intervals = list(_intervals(data))
+    assert intervals, f"{name}: no confidence intervals reported"
+    for ci in intervals:
+        lo, hi = ci["ci95"]
+        if not any(map(math.isnan, (lo, hi, ci["mean"]))):
+            assert lo - 1e-9 <= ci["mean"] <= hi + 1e-9, ci
+
+
+def test_quick_tables_hold_every_promised_row(quick):
+    ctde = json.loads((quick / "ctde-vs-independent" / "results.json").read_text())
+    assert len(ctde["table"]) == 8 and all(v == 2 for v in ctde["seeds"].values())
+    assert [a["num_uavs"] for a in ctde["answers"]] == [2, 4, 6, 8]
+    assert set(ctde["check_2x"]) == {"centralised", "local"}
+    rnn = json.loads((quick / "rnn-placement" / "results.json").read_text())
+    for sensing in ("default", "reduced"):
+        best = rnn["best_lstm_placement"][sensing]
+        assert best in ("actor", "critic", "both")
+        assert set(rnn["tables"][sensing]) == {"no RNN", "LSTM in actor", "LSTM in critic",
+                                               "LSTM in both", f"GRU in {best}"}
+    stage = json.loads((quick / "test-stage" / "results.json").read_text())
+    for scene, rows in stage["scenes"].items():
+        assert {"reference controller", "particle swarm (PSO)", "random"} <= set(rows), scene
+        assert any(k.startswith("MAPPO") and "best seed" in k for k in rows), scene
+    speed = json.loads((quick / "planning-speed" / "results.json").read_text())
+    assert {(r["num_uavs"], r["planner"]) for r in speed["rows"]} == {
+        (n, p) for n in (2, 4, 6, 8) for p in ("MAPPO policy", "MAPPO policy + filter",
+                                                "PSO re-plan")}
+
+
+def test_a_rerun_skips_finished_cells_and_report_reads_them(quick, capsys):
+    assert main(["ctde-vs-independent", "--quick", "--out", str(quick)]) == 0
+    out = capsys.readouterr().out
+    assert "18/18 cells finished already" in out and "] " not in out.split("already")[1][:3]
+    assert main(["test-stage", "--quick", "--out", str(quick), "--report"]) == 0
+
+
+def test_foreign_folders_and_unknown_names_are_refused(quick, capsys):
+    (quick / "planning-speed" / "manifest.json").write_text(
+        json.dumps({**json.loads((quick / "planning-speed" / "manifest.json").read_text()),
+                    "episodes": 7}))
+    assert main(["planning-speed", "--quick", "--out", str(quick)]) == 2
+    assert "episodes: 7 (folder) != 32 (asked)" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["fig-9"])
+    assert "known: ctde-vs-independent, rnn-placement" in capsys.readouterr().err
+
+
+def _toy(name, spec, calls):
+    def work(spec, cell_dir):
+        calls.append(name)
+        return {"value": spec["x"] * 2}
+    return Cell(name, spec, work)
+
+
+def test_store_skips_finished_reruns_corrupted_refuses_mismatched(tmp_path, capsys):
+    calls = []
+    cells = [_toy(f"c{i}", {"kind": "toy", "x": i}, calls) for i in range(3)]
+    store = Store(tmp_path)
+    records = run_all(store, lambda rec: cells, log=lambda s: None)
+    assert calls == ["c0", "c1", "c2"] and records["c2"]["result"] == {"value": 4}
+    (tmp_path / "cells" / "c1" / "cell.json").write_text('{"spec": {"kind": "to')  # torn
+    run_all(store, lambda rec: cells, log=lambda s: None)
+    assert calls[3:] == ["c1"] and "corrupted" in capsys.readouterr().out
+    changed = [_toy("c0", {"kind": "toy", "x": 9}, calls)]
+    with pytest.raises(GridError, match=r"c0 .* differs in: x: 0 \(folder\) != 9 \(asked\)"):
+        run_all(store, lambda rec: changed, log=lambda s: None)
+    (tmp_path / "cells" / "c2" / "cell.json").unlink()
+    (tmp_path / "cells" / "c2" / ".lock").write_text("1@elsewhere")  # held by another host
+    records = run_all(store, lambda rec: cells, log=lambda s: None)
+    assert "c2" not in records and calls[4:] == []
+
+
+def test_an_interrupted_training_cell_resumes_from_its_checkpoint(tmp_path, capsys):
+    base = jconfig.load("smoke", ["checkpoint_every=4", "updates_per_chunk=4",
+                                  "total_timesteps=2048"])
+    cell = train_cell(base, [], seed=3, episodes=8)
+    run_dir = tmp_path / "cells" / cell.name / "run"
+    # A killed invocation: half the updates done and checkpointed, no cell.json.
+    assert run(jconfig.from_dict(cell.spec["config"]), run_dir, progress=False,
+               max_updates=4) == 0
+    capsys.readouterr()
+    record = Store(tmp_path).run(cell)
+    assert f"resumed {run_dir} at update 4/8" in capsys.readouterr().out
+    updates = [r["update"] for r in map(json.loads, (run_dir / "metrics.jsonl").open())]
+    assert updates == list(range(1, 9))
+    assert len(record["result"]["curve"]["env_steps"]) == 8
