@@ -202,7 +202,7 @@ class _Architecture(tuple):
         # "critic" and "none", so their policies share one compiled act and rollout.
         recurrent = config.rnn in ("both", "actor")
         return cls(("actor" if recurrent else "none", config.cell if recurrent else None,
-                    config.fc_size, config.rnn_size if recurrent else 0, config.activation,
+                    config.fc_size, config.rnn_size, config.activation,
                     config.init_log_std, action_size, num_weights))
 
     @property
@@ -213,7 +213,7 @@ class _Architecture(tuple):
 @functools.lru_cache(maxsize=None)
 def _step_function(arch: _Architecture, deterministic: bool) -> Callable:
     rnn, cell, fc_size, rnn_size, activation, init_log_std, action_size, num_weights = arch
-    config = Config(rnn=rnn, cell=cell or "lstm", fc_size=fc_size, rnn_size=rnn_size or 1,
+    config = Config(rnn=rnn, cell=cell or "lstm", fc_size=fc_size, rnn_size=rnn_size,
                     activation=activation, init_log_std=init_log_std)
     actor = make_agent(config, 1, action_size).actor
 

@@ -97,7 +97,7 @@ def test_foreign_folders_and_unknown_names_are_refused(quick, capsys):
         json.dumps({**json.loads((quick / "planning-speed" / "manifest.json").read_text()),
                     "episodes": 7}))
     assert main(["planning-speed", "--quick", "--out", str(quick)]) == 2
-    assert "episodes: 7 (folder) != 32 (asked)" in capsys.readouterr().err
+    assert "episodes: 7 (folder) != 16 (asked)" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["fig-9"])
     assert "known: ctde-vs-independent, rnn-placement" in capsys.readouterr().err

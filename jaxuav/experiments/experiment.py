@@ -14,7 +14,7 @@ VERSION = 1  # of the cells' specs and results; bump when a change makes old cel
 # Full size: 1M env steps per cell (the default run's curves flatten by 0.5-1M; one check cell
 # per experiment trains 2M), 1,000 evaluation episodes. Quick: the smoke config, 2 seeds.
 FULL = {"base": None, "steps": 1_000_000, "episodes": 1000, "seeds": None}
-QUICK = {"base": "smoke", "steps": 2048, "episodes": 32, "seeds": 2}
+QUICK = {"base": "smoke", "steps": 2048, "episodes": 16, "seeds": 2}
 # Checkpoint every 25 updates (one chunk): a killed cell loses at most one chunk.
 COMMON = ["checkpoint_every=25", "updates_per_chunk=25"]
 # Quick: a constant lr, so a cell trained for twice the steps (the check) is the same program.
