@@ -90,3 +90,12 @@ def cli(capsys):
         return Result(code, out, err)
 
     return call
+
+
+LONGEST_FIRST = ("test_experiments.py",)  # minutes of work on one worker: start it first
+
+
+def pytest_collection_modifyitems(config, items):
+    """The longest test file first, so one worker runs it while the other takes the rest
+    (each file goes to one worker: --dist loadfile)."""
+    items.sort(key=lambda item: item.path.name not in LONGEST_FIRST)

@@ -34,7 +34,8 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
                                               "minimum; 2 with --quick)")
     ap.add_argument("--out", help="results folder (default runs/experiments, or "
                                   "runs/experiments-quick with --quick)")
-    ap.add_argument("--report-dir", help="where tables and figures go (default OUT/NAME)")
+    ap.add_argument("--report-dir", help="where tables and figures go: DIR/NAME/ (default "
+                                         "OUT/NAME/)")
     ap.add_argument("--report", action="store_true", help="only write the tables and figures "
                                                           "of the cells that exist")
     args = ap.parse_args(argv)
@@ -54,9 +55,7 @@ def main(argv: list[str] | None = None) -> int:
     _cache(out)
     for name in names:
         exp = EXPERIMENTS[name]
-        report_dir = Path(args.report_dir or out / name)
-        if args.report_dir and len(names) > 1:
-            report_dir = report_dir / name
+        report_dir = Path(args.report_dir or out) / name
         report_dir.mkdir(parents=True, exist_ok=True)
         ctx = Context(args.quick, args.seeds, store, report_dir)
         t0 = time.perf_counter()
