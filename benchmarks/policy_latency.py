@@ -13,13 +13,12 @@ with shielded=True: one more jitted call per decision).
 from __future__ import annotations
 
 import argparse
-import time
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from jaxuav.config import load
+from jaxuav.experiments.planning_speed import time_calls
 from jaxuav.mappo.agent import make_agent
 from jaxuav.policy import Policy
 from jaxuav.registry import make_env
@@ -37,22 +36,8 @@ def measure(policy: Policy, obs_size: int, num_uavs: int, deterministic: bool, c
         return policy.act(obs, hidden, starts, key=key, deterministic=deterministic,
                           shielded=shielded)
 
-    t0 = time.perf_counter()
-    jax.block_until_ready(act())
-    first_s = time.perf_counter() - t0  # trace + compile + first run
-    for _ in range(warmup):
-        jax.block_until_ready(act())
-    times = np.empty(calls)
-    for i in range(calls):
-        t0 = time.perf_counter()
-        jax.block_until_ready(act())
-        times[i] = time.perf_counter() - t0
-    times_us = times * 1e6
     return {"num_uavs": num_uavs, "deterministic": deterministic, "shielded": shielded,
-            "calls": calls,
-            "first_call_s": first_s, "median_us": float(np.median(times_us)),
-            "p99_us": float(np.percentile(times_us, 99)), "mean_us": float(times_us.mean()),
-            "max_us": float(times_us.max())}
+            **time_calls(act, calls, warmup)}
 
 
 def main() -> None:

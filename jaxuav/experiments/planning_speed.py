@@ -52,7 +52,8 @@ def time_calls(call, calls: int, warmup: int = 20) -> dict:
         times[i] = time.perf_counter() - t0
     us = times * 1e6
     return {"first_call_s": first, "median_us": float(np.median(us)),
-            "p99_us": float(np.percentile(us, 99)), "mean_us": float(us.mean()), "calls": calls}
+            "p99_us": float(np.percentile(us, 99)), "mean_us": float(us.mean()),
+            "max_us": float(us.max()), "calls": calls}
 
 
 def _policy_latency(spec: dict, cell_dir: Path) -> dict:
