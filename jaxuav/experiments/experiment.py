@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import abc
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -75,19 +76,20 @@ class Context:
                 "episodes": self.episodes, "base": self.base().to_dict()}
 
 
-class Experiment:
+class Experiment(abc.ABC):
     """An experiment: a name, its cells (which may depend on finished ones) and its report."""
 
     name = ""
     about = ""
 
+    @abc.abstractmethod
     def cells(self, ctx: Context, records: dict[str, dict]) -> list[Cell]:
-        raise NotImplementedError
+        """The cells to run, given the finished records so far."""
 
+    @abc.abstractmethod
     def report(self, ctx: Context, records: dict[str, dict]) -> tuple[str, dict]:
         """(Markdown, JSON-native dict) of the finished cells; writes figures to
         ctx.report_dir and names missing cells."""
-        raise NotImplementedError
 
 
 def results_of(records: dict[str, dict], cells: list[Cell]) -> list[dict]:
