@@ -22,15 +22,17 @@ notebook, the latency benchmark) flies policies through this object.
 from __future__ import annotations
 
 import functools
+import json
 from pathlib import Path
 from typing import Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from flax import serialization
 from jax.tree_util import Partial
 
-from jaxuav import checkpoint
+from jaxuav import checkpoint, rundir
 from jaxuav.config import Config, from_dict
 from jaxuav.env import UAVEnv
 from jaxuav.env.conditioning import check_weights
@@ -38,6 +40,9 @@ from jaxuav.evaluation import rollout_episode, rollout_stats
 from jaxuav.mappo.agent import make_agent
 from jaxuav.networks import initial_hidden
 from jaxuav.registry import make_env
+
+
+POLICY_FORMAT = "jaxuav-policy-1"  # of the file Policy.save writes
 
 
 class PolicyLoadError(RuntimeError):
@@ -91,6 +96,32 @@ class Policy:
         env = make_env(config)
         return cls(config, params, env.action_size, step, Path(run_dir), seed_index,
                    len(env.reward_components))
+
+    def save(self, path: str | Path) -> None:
+        """Write this policy (its config and actor parameters) to one file, so it can be
+        flown without its run directory: `Policy.from_file(path)`."""
+        blob = {"format": POLICY_FORMAT, "config": json.dumps(self.config.to_dict()),
+                "step": -1 if self.step is None else int(self.step),
+                "params": serialization.to_state_dict(jax.device_get(self.params))}
+        rundir.write_atomic(Path(path), serialization.msgpack_serialize(blob))
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> "Policy":
+        """The policy `save` wrote to `path`."""
+        path = Path(path)
+        try:
+            blob = serialization.msgpack_restore(path.read_bytes())
+            if blob.get("format") != POLICY_FORMAT:
+                raise ValueError(f"format {blob.get('format')!r}, expected {POLICY_FORMAT!r}")
+            config = from_dict(json.loads(blob["config"]))
+        except FileNotFoundError:
+            raise PolicyLoadError(f"{path} does not exist") from None
+        except Exception as err:  # msgpack, JSON or config errors: the file is damaged
+            raise PolicyLoadError(f"{path} is not a saved jaxuav policy ({err})") from err
+        env = make_env(config)
+        step = int(blob["step"])
+        return cls(config, jax.tree.map(jnp.asarray, blob["params"]), env.action_size,
+                   None if step < 0 else step, num_rewards=len(env.reward_components))
 
     def init_hidden(self, num_agents: int) -> tuple:
         """The actor's hidden state at an episode start, one row per agent."""

@@ -20,11 +20,12 @@ SUMMARY = "summary.json"
 TENSORBOARD = "tensorboard"
 
 
-def write_atomic(path: Path, text: str) -> None:
-    """Replace `path` by `text` in one rename; a crash leaves the old or the new file."""
+def write_atomic(path: Path, text: str | bytes) -> None:
+    """Replace `path` by `text` (str or bytes) in one rename; a crash leaves the old or the new
+    file."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w") as f:
+    with open(tmp, "wb" if isinstance(text, bytes) else "w") as f:
         f.write(text)
         f.flush()
         os.fsync(f.fileno())

@@ -27,6 +27,7 @@ from jaxuav.runner import run
 from jaxuav.safety import Shielded
 
 EVAL_SEED = 1000
+POLICY_FILE = "policy.msgpack"  # a training cell's final policy, beside its record
 CURVE_KEYS = ("return", "success_rate", "crash_rate", "coverage", "episode_length")
 
 
@@ -60,7 +61,7 @@ def train_cell(base: jconfig.Config, overrides: list[str], seed: int, episodes: 
     cost = config.total_timesteps * (config.env.num_uavs + 4) / 8  # UAV-steps, plus overhead
     spec = {"kind": "train", "config": config.to_dict(), "episodes": episodes,
             "eval_seed": EVAL_SEED}
-    return Cell(f"{name}-s{seed}", spec, _train_and_evaluate, cost / 1e6)
+    return Cell(f"{name}-s{seed}", spec, _train_and_evaluate, cost / 1e6, (POLICY_FILE,))
 
 
 def _short(v) -> str:
@@ -83,6 +84,8 @@ def _train_and_evaluate(spec: dict, cell_dir: Path) -> dict:
     rows = rundir.read_metrics(run_dir / rundir.METRICS)
     summary = json.loads((run_dir / rundir.SUMMARY).read_text())
     policy = Policy.load(run_dir)
+    # The final policy outlives the run directory (its checkpoints need not be kept).
+    policy.save(cell_dir / POLICY_FILE)
     return {
         "eval": fly_policy(policy, None, spec["episodes"], spec["eval_seed"], shielded=False),
         "curve": {"env_steps": [r["env_steps"] for r in rows],
@@ -106,14 +109,14 @@ def fly_cell(trained: Cell, scene: str, shielded: bool, episodes: int) -> Cell:
 
 
 @functools.lru_cache(maxsize=16)
-def frozen_policy(run_dir: Path) -> Policy:
+def frozen_policy(trained_dir: Path) -> Policy:
     """The final policy of a finished training cell, loaded once per process (it flies on
     every scene)."""
-    return Policy.load(run_dir)
+    return Policy.from_file(trained_dir / POLICY_FILE)
 
 
 def _fly(spec: dict, cell_dir: Path) -> dict:
-    policy = frozen_policy(cell_dir.parent / spec["policy"] / "run")
+    policy = frozen_policy(cell_dir.parent / spec["policy"])
     return fly_policy(policy, spec["scene"], spec["episodes"], spec["eval_seed"],
                       spec["shielded"])
 

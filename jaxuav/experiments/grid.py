@@ -2,7 +2,9 @@
 
 Layout of a results folder (`--out`, default runs/experiments):
     cells/<cell>/cell.json     a finished cell: its spec (what defines it) and its result
-    cells/<cell>/run/          a training cell's run directory (checkpoints, metrics.jsonl)
+    cells/<cell>/policy.msgpack a training cell's final policy (`Policy.from_file`)
+    cells/<cell>/run/          a training cell's run directory (checkpoints, metrics.jsonl);
+                               needed only until the cell is finished
     cells/<cell>/.lock         held while a process works on the cell
     <experiment>/manifest.json the experiment's settings (version, quick, steps, episodes)
 
@@ -43,12 +45,14 @@ class GridError(RuntimeError):
 class Cell:
     """One unit of work. spec: JSON-native, everything that defines the cell's result;
     cost: relative expected cost (for the time-left estimate); run: spec, cell dir -> result
-    (a JSON-native dict)."""
+    (a JSON-native dict); keeps: files the finished cell leaves beside its record (a record
+    without them is incomplete)."""
 
     name: str
     spec: dict
     run: Callable[[dict, Path], dict] = field(compare=False, repr=False)
     cost: float = 1.0
+    keeps: tuple[str, ...] = ()
 
 
 def differences(a, b, prefix: str = "") -> list[str]:
@@ -86,11 +90,15 @@ class Store:
                 and "spec" in record else "it has no spec or result"
         except (json.JSONDecodeError, UnicodeDecodeError) as err:
             problem = f"it is not valid JSON ({err})"
-        if problem:
-            aside = path.with_name(f"{CELL_FILE}.corrupted-{int(time.time())}")
+        lost = [f for f in cell.keeps if not (path.parent / f).exists()]
+        if problem or lost:
+            aside = path.with_name(f"{CELL_FILE}.{'incomplete' if lost else 'corrupted'}-"
+                                   f"{int(time.time())}")
             os.replace(path, aside)
-            print(f"cell {cell.name}: {path} is corrupted ({problem}); kept as {aside.name}, "
-                  f"the cell runs again", flush=True)
+            why = f"is corrupted ({problem})" if problem else \
+                f"is incomplete ({', '.join(lost)} missing)"
+            print(f"cell {cell.name}: {path} {why}; kept as {aside.name}, the cell runs again",
+                  flush=True)
             return None
         diff = differences(record["spec"], cell.spec)
         if diff:

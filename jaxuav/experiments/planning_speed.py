@@ -57,7 +57,7 @@ def time_calls(call, calls: int, warmup: int = 20) -> dict:
 
 
 def _policy_latency(spec: dict, cell_dir: Path) -> dict:
-    policy = frozen_policy(cell_dir.parent / spec["policy"] / "run")
+    policy = frozen_policy(cell_dir.parent / spec["policy"])
     env = make_env(policy.config)
     obs, _ = jax.jit(env.reset)(jax.random.key(EVAL_SEED), policy.config.env_params())
     hidden = policy.init_hidden(env.num_agents)
