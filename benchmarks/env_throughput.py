@@ -31,7 +31,7 @@ def make_rollout(num_envs: int, num_uavs: int, num_steps: int):
             state, key, checksum = carry
             key, k_act, k_step = jax.random.split(key, 3)
             action = jax.random.uniform(k_act, (num_envs, num_uavs, 3), minval=-1.0, maxval=1.0)
-            obs, state, reward, done, _ = jax.vmap(env.step, (0, 0, 0, None))(
+            obs, state, reward, done, _ = env.step_envs(
                 jax.random.split(k_step, num_envs), state, action, params)
             checksum = checksum + jnp.sum(obs) + jnp.sum(reward) + jnp.sum(done)
             return (state, key, checksum), None

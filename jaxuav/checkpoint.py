@@ -24,6 +24,7 @@ import jax
 import orbax.checkpoint as ocp
 
 import jaxuav
+from jaxuav.config import PLACEMENT_KEYS
 
 FORMAT_VERSION = 1
 DAMAGED_DIR = "damaged_checkpoints"
@@ -173,9 +174,11 @@ def restore(mgr: ocp.CheckpointManager, step: int, template: Any, config_dict: d
     """The state saved at `step`, checked against this run's config and the template's
     shapes and dtypes; raises CheckpointError naming the step and the problem."""
     meta = read_meta(mgr, step)
-    if meta.get("config") != config_dict:
-        diff = sorted(k for k in set(meta.get("config", {})) | set(config_dict)
-                      if meta.get("config", {}).get(k) != config_dict.get(k))
+    saved = meta.get("config", {})
+    # Placement (the device count) may change between a save and a restore.
+    diff = sorted(k for k in set(saved) | set(config_dict)
+                  if k not in PLACEMENT_KEYS and saved.get(k) != config_dict.get(k))
+    if diff:
         raise CheckpointError(f"checkpoint {step}: saved with a different config (differs in: "
                               f"{', '.join(diff)})")
     expected = _to_saveable(template)

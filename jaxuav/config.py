@@ -13,6 +13,7 @@ import functools
 import json
 import math
 import tomllib
+import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,6 +24,8 @@ from jaxuav.env.types import EnvParams
 ENV_SHAPE_KEYS = ("num_uavs", "num_obstacles", "grid_size", "num_neighbours",
                   "num_obstacles_observed", "patch_half", "num_rays")
 ENV_KEYS = ENV_SHAPE_KEYS + ("scenario",)
+# Where a run computes, not what: a resumed run may change them (`--resume RUN devices=N`).
+PLACEMENT_KEYS = ("devices",)
 
 
 @dataclass(frozen=True)
@@ -51,6 +54,10 @@ class Config:
     num_seeds: int = 1  # independent seeds trained in one program
     seed_mode: Literal["auto", "vmap", "map", "sequential"] = "auto"  # auto: sequential on
     #   CPU (host loop over seeds, one compiled single-seed program), vmap on GPU
+    # Devices the envs are laid over (one program, data parallel: each device steps and learns
+    #   from num_envs / devices envs; gradients are averaged across them inside the update).
+    #   auto: every local device. Placement only: a run may resume on another count.
+    devices: int | Literal["auto"] = 1
     total_timesteps: int = 2_000_000  # env steps per seed (one env step moves all UAVs)
     num_envs: int = 16  # rollout threads
     num_steps: int = 200  # rollout length per update (steps per env)
@@ -202,6 +209,17 @@ def _unknown(key: str) -> str:
 def _check_type(key: str, value: Any, hint: Any) -> tuple[Any, str | None]:
     """Coerce `value` to the field type `hint`; return (value, problem or None)."""
     origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):  # e.g. int | Literal["auto"]
+        options = typing.get_args(hint)
+        for option in options:
+            checked, problem = _check_type(key, value, option)
+            if problem is None:
+                return checked, None
+        names = {int: "an integer", float: "a number", bool: "true or false"}
+        wanted = " or ".join(", ".join(map(repr, typing.get_args(o)))
+                             if typing.get_origin(o) is Literal else names.get(o, o.__name__)
+                             for o in options)
+        return value, f"{key}: expected {wanted}, got {value!r}"
     if origin is Literal:
         allowed = typing.get_args(hint)
         if value not in allowed:
@@ -352,6 +370,8 @@ def validate(c: Config) -> list[str]:
                 "keep_checkpoints", "total_timesteps"):
         need(getattr(c, key) >= 1, f"{key}: must be >= 1, got {getattr(c, key)}")
     need(c.seed >= 0, f"seed: must be >= 0, got {c.seed}")
+    need(c.devices == "auto" or c.devices >= 1,
+         f"devices: must be >= 1 or \"auto\", got {c.devices}")
     need(c.lr > 0, f"lr: must be > 0, got {c.lr}")
     need(0 < c.gamma <= 1, f"gamma: the discount must be in (0, 1], got {c.gamma}")
     need(0 <= c.gae_lambda <= 1, f"gae_lambda: must be in [0, 1], got {c.gae_lambda}")

@@ -25,6 +25,7 @@ import time
 from collections import OrderedDict
 from datetime import datetime
 from pathlib import Path
+from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
@@ -32,7 +33,8 @@ import numpy as np
 from jax.experimental import checkify
 
 from jaxuav import checkpoint, rundir
-from jaxuav.config import Config, ConfigError, from_dict, load
+from jaxuav.devices import Layout, device_count, problems as device_problems
+from jaxuav.config import PLACEMENT_KEYS, Config, ConfigError, from_dict, load, override
 from jaxuav.mappo.trainer import RunnerState, Trainer, seed_keys
 
 LOSS_KEYS = ("actor_loss", "value_loss", "entropy", "approx_kl", "grad_norm")
@@ -56,23 +58,37 @@ class Chunk:
         def one(s):
             return trainer.run(s, num_updates)
 
+        # On several devices (config.devices), inputs and outputs keep the state's layout.
+        self.layout = Layout.of(trainer.config)
+
         self.debug = trainer.config.debug_checks
         if self.debug:  # every float op is checked; the first NaN/inf names its source line
             one = checkify.checkify(one, errors=checkify.float_checks)
         self.mode = mode
         if mode == "sequential":
-            single = jax.tree.map(lambda x: x[0], state)
-            self._fn = jax.jit(one, donate_argnums=0).lower(single).compile()
+            single = self._single(state, 0)
+            self._fn = self._compile(one, single, env_axis=0)
         else:
             batched = jax.vmap(one) if mode == "vmap" else (lambda s: jax.lax.map(one, s))
-            self._fn = jax.jit(batched, donate_argnums=0).lower(state).compile()
+            self._fn = self._compile(batched, state, env_axis=1)
+
+    def _compile(self, fn, state: RunnerState, env_axis: int):
+        if self.layout is None:
+            return jax.jit(fn, donate_argnums=0).lower(state).compile()
+        layout = self.layout.shardings(state, env_axis)
+        return jax.jit(fn, donate_argnums=0, in_shardings=(layout,),
+                       out_shardings=(layout, self.layout.replicated)).lower(state).compile()
+
+    def _single(self, state: RunnerState, i: int) -> RunnerState:
+        """Seed i of a state batched over seeds, on its layout."""
+        single = jax.tree.map(lambda x: x[i], state)
+        return single if self.layout is None else self.layout.place(single, env_axis=0)
 
     def __call__(self, state: RunnerState):
         if self.mode != "sequential":
             return self._checked(self._fn(state))
         seeds = jax.tree.leaves(state)[0].shape[0]
-        outs = [self._checked(self._fn(jax.tree.map(lambda x: x[i], state)))
-                for i in range(seeds)]
+        outs = [self._checked(self._fn(self._single(state, i))) for i in range(seeds)]
         return jax.tree.map(lambda *xs: jnp.stack(xs), *outs)
 
     def _checked(self, out):
@@ -85,23 +101,40 @@ class Chunk:
         return out
 
 
-_COMPILED: OrderedDict[str, Chunk] = OrderedDict()  # least recently used first
+_COMPILED: OrderedDict[str, Any] = OrderedDict()  # least recently used first
 
 
-def compiled_chunk(trainer: Trainer, mode: str, num_updates: int, state: RunnerState) -> Chunk:
-    """The Chunk of `trainer`'s config, compiled once per process for every run that differs
-    only in its seed (the seeds of an experiment grid): the program never reads the seed,
-    which enters through the state."""
-    tree = trainer.config.to_dict()
+def _compiled_once(config: Config, what: list, make: Callable[[], Any]) -> Any:
+    """make(), once per process for every run whose config differs only in its seed (the
+    seeds of an experiment grid): the programs never read config.seed, which enters through
+    the state and the keys."""
+    tree = config.to_dict()
     tree.pop("seed")
-    key = json.dumps([tree, mode, num_updates], sort_keys=True)
+    key = json.dumps([tree, *what], sort_keys=True)
     if key in _COMPILED:
         _COMPILED.move_to_end(key)
     else:
-        _COMPILED[key] = Chunk(trainer, mode, num_updates, state)
-        while len(_COMPILED) > 8:
+        _COMPILED[key] = make()
+        while len(_COMPILED) > 16:
             _COMPILED.popitem(last=False)
     return _COMPILED[key]
+
+
+def compiled_chunk(trainer: Trainer, mode: str, num_updates: int, state: RunnerState) -> Chunk:
+    """The Chunk of `trainer`'s config, compiled once per process (`_compiled_once`)."""
+    return _compiled_once(trainer.config, ["chunk", mode, num_updates],
+                          lambda: Chunk(trainer, mode, num_updates, state))
+
+
+def initial_state(trainer: Trainer) -> RunnerState:
+    """The fresh training state of every seed, (seeds, ...); its program compiled once per
+    process (`_compiled_once`)."""
+    keys = seed_keys(trainer.config)
+    init = _compiled_once(trainer.config, ["init"],
+                          lambda: jax.jit(jax.vmap(trainer.init)).lower(keys).compile())
+    layout = Layout.of(trainer.config)
+    state = init(keys)
+    return state if layout is None else layout.place(state, env_axis=1)
 
 
 class NonFiniteError(RuntimeError):
@@ -179,15 +212,17 @@ def run_training(config_path: str | None, overrides: list[str], out: str | None 
     """The CLI's entry: a new run from a config file and overrides, or `--resume RUN_DIR`
     with the run's own config; returns the exit code (see `run`)."""
     if resume:
-        if overrides or config_path:
-            raise ConfigError(["--resume: a resumed run keeps its own config; "
-                               "drop --config and key=value overrides"])
+        keys = sorted({o.split("=", 1)[0] for o in overrides} - set(PLACEMENT_KEYS))
+        if keys or config_path:
+            raise ConfigError([f"--resume: a resumed run keeps its own config; drop "
+                               f"{'--config' if config_path else ', '.join(keys)} (only "
+                               f"{', '.join(PLACEMENT_KEYS)} may change on resume)"])
         run_dir = Path(resume)
         if not (run_dir / rundir.CONFIG).exists():
             raise ConfigError([f"--resume: nothing to resume yet: {run_dir} has no "
                                f"{rundir.CONFIG} (the run stopped before it began, or this is "
                                f"not a run directory); start the run again instead"])
-        config = from_dict(checkpoint.saved_config(run_dir))
+        config = override(from_dict(checkpoint.saved_config(run_dir)), overrides)
     else:
         config = load(config_path, overrides)
         run_dir = Path(out or Path("runs") / datetime.now().strftime("%Y%m%d-%H%M%S"))
@@ -228,6 +263,7 @@ class TrainingRun:
         self.trainer = Trainer(config)
         problems = [f"env: {p}" for p in
                     self.trainer.raw_env.check_params(self.trainer.env_params)]
+        problems += device_problems(config)
         if config.tensorboard and importlib.util.find_spec("tensorboardX") is None:
             problems.append("tensorboard: true needs tensorboardX; "
                             "pip install 'jaxuav[tensorboard]'")
@@ -251,10 +287,12 @@ class TrainingRun:
                                f"continue it with `python -m jaxuav.train --resume {run_dir}` "
                                f"or choose another directory"])
         run_dir.mkdir(parents=True, exist_ok=True)
-        if not resume:
+        if not resume or checkpoint.saved_config(run_dir) != self.config_dict:
+            # A resumed run keeps its config but for a new placement, which later resumes
+            # keep too.
             rundir.write_json(run_dir / rundir.CONFIG, self.config_dict)
         self.mgr = checkpoint.manager(run_dir, self.config.keep_checkpoints)
-        state = jax.jit(jax.vmap(self.trainer.init))(seed_keys(self.config))
+        state = initial_state(self.trainer)
         damaged = run_dir / checkpoint.DAMAGED_DIR
         if resume and self.mgr.all_steps():
             try:
@@ -301,8 +339,8 @@ class TrainingRun:
               f"{config.env.num_uavs} UAVs, critic={config.critic}, "
               f"rnn={config.rnn}/{config.cell}, "
               f"{'weights conditioned' if config.weights == 'conditioned' else 'fixed weights'}"
-              f", seeds by {self.mode} on "
-              f"{jax.devices()[0].platform}; run dir {self.run_dir}", flush=True)
+              f", seeds by {self.mode} on {device_count(config)} "
+              f"{jax.devices()[0].platform} device(s); run dir {self.run_dir}", flush=True)
         bar = _progress(total, self.done_updates, progress)
         start = time.perf_counter()
         chunks: dict[int, Chunk] = {}

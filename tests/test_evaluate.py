@@ -145,6 +145,24 @@ def test_policy_object_acts_as_the_trainers_policy(run_dir):
             report.results[name]["return"]["mean"], abs=1e-6)
 
 
+def test_a_saved_policy_flies_as_its_run_and_a_damaged_file_is_named(run_dir, tmp_path):
+    policy = Policy.load(run_dir)
+    path = tmp_path / "policy.msgpack"
+    policy.save(path)
+    copy = Policy.from_file(path)
+    assert copy.step == policy.step and copy.config == policy.config
+    env = make_env(policy.config)
+    params = policy.config.env_params()
+    a = policy.rollout(env, params, jax.random.key(2), 8, shielded=False)
+    b = copy.rollout(env, params, jax.random.key(2), 8, shielded=False)
+    np.testing.assert_array_equal(a["return"], b["return"])
+    path.write_bytes(path.read_bytes()[:100])  # a torn file
+    with pytest.raises(PolicyLoadError, match="policy.msgpack is not a saved jaxuav policy"):
+        Policy.from_file(path)
+    with pytest.raises(PolicyLoadError, match="does not exist"):
+        Policy.from_file(tmp_path / "nothing.msgpack")
+
+
 def test_each_seed_of_a_multi_seed_run_can_be_evaluated(tmp_path):
     out = tmp_path / "two_seeds"
     config = load(CONFIGS / "smoke.toml", ["num_seeds=2", "total_timesteps=512"])

@@ -13,7 +13,7 @@ import pytest
 from jaxuav import config as jconfig
 from jaxuav.experiments import EXPERIMENTS
 from jaxuav.experiments.__main__ import main
-from jaxuav.experiments.cells import train_cell
+from jaxuav.experiments.cells import current_spec, train_cell
 from jaxuav.experiments.grid import Cell, GridError, Store, run_all
 from jaxuav.runner import run
 
@@ -25,11 +25,12 @@ FIGURES = {"ctde-vs-independent": "ctde-vs-independent.png",
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory):
     """Every experiment at --quick size, into one results folder (cells are shared), as a
-    user runs it. Its ~70 tiny programs cost more to compile than to run, so this process
-    compiles with XLA's backend optimisation off (about half the compile time)."""
+    user runs it. Its tiny programs cost more to compile than to run, so this process
+    compiles with XLA's backend optimisation and expensive LLVM passes off (under half the
+    compile time)."""
     out = tmp_path_factory.mktemp("experiments")
     env = {**os.environ, "XLA_FLAGS": os.environ.get("XLA_FLAGS", "") +
-           " --xla_backend_optimization_level=0"}
+           " --xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"}
     done = subprocess.run([sys.executable, "-m", "jaxuav.experiments", "all", "--quick",
                            "--out", str(out)], env=env, capture_output=True, text=True)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
@@ -66,8 +67,8 @@ def test_quick_writes_every_table_and_figure(quick, name):
 
 def test_quick_tables_hold_every_promised_row(quick):
     ctde = json.loads((quick / "ctde-vs-independent" / "results.json").read_text())
-    assert len(ctde["table"]) == 8 and all(v == 2 for v in ctde["seeds"].values())
-    assert [a["num_uavs"] for a in ctde["answers"]] == [2, 4, 6, 8]
+    assert len(ctde["table"]) == 4 and all(v == 2 for v in ctde["seeds"].values())
+    assert [a["num_uavs"] for a in ctde["answers"]] == [2, 4]  # the quick team sizes
     assert set(ctde["check_2x"]) == {"centralised", "local"}
     rnn = json.loads((quick / "rnn-placement" / "results.json").read_text())
     for sensing in ("default", "reduced"):
@@ -81,14 +82,14 @@ def test_quick_tables_hold_every_promised_row(quick):
         assert any(k.startswith("MAPPO") and "best seed" in k for k in rows), scene
     speed = json.loads((quick / "planning-speed" / "results.json").read_text())
     assert {(r["num_uavs"], r["planner"]) for r in speed["rows"]} == {
-        (n, p) for n in (2, 4, 6, 8) for p in ("MAPPO policy", "MAPPO policy + filter",
+        (n, p) for n in (2, 4) for p in ("MAPPO policy", "MAPPO policy + filter",
                                                 "PSO re-plan")}
 
 
 def test_a_rerun_skips_finished_cells_and_report_reads_them(quick, capsys):
     assert main(["ctde-vs-independent", "--quick", "--out", str(quick)]) == 0
     out = capsys.readouterr().out
-    assert "18/18 cells finished already" in out and "] " not in out.split("already")[1][:3]
+    assert "10/10 cells finished already" in out and "] " not in out.split("already")[1][:3]
     assert main(["test-stage", "--quick", "--out", str(quick), "--report"]) == 0
 
 
@@ -103,11 +104,13 @@ def test_foreign_folders_and_unknown_names_are_refused(quick, capsys):
     assert "known: ctde-vs-independent, rnn-placement" in capsys.readouterr().err
 
 
-def _toy(name, spec, calls):
+def _toy(name, spec, calls, keeps=()):
     def work(spec, cell_dir):
         calls.append(name)
+        for f in keeps:
+            (cell_dir / f).write_text("made")
         return {"value": spec["x"] * 2}
-    return Cell(name, spec, work)
+    return Cell(name, spec, work, keeps=keeps)
 
 
 def test_store_skips_finished_reruns_corrupted_refuses_mismatched(tmp_path, capsys):
@@ -126,6 +129,13 @@ def test_store_skips_finished_reruns_corrupted_refuses_mismatched(tmp_path, caps
     (tmp_path / "cells" / "c2" / ".lock").write_text("1@elsewhere")  # held by another host
     records = run_all(store, lambda rec: cells, log=lambda s: None)
     assert "c2" not in records and calls[4:] == []
+    # A finished cell whose kept file (a training cell's policy) is gone is run again.
+    keeper = [_toy("k", {"kind": "toy", "x": 1}, calls, keeps=("policy.msgpack",))]
+    run_all(store, lambda rec: keeper, log=lambda s: None)
+    (tmp_path / "cells" / "k" / "policy.msgpack").unlink()
+    run_all(store, lambda rec: keeper, log=lambda s: None)
+    assert calls[4:] == ["k", "k"]
+    assert "is incomplete (policy.msgpack missing)" in capsys.readouterr().out
 
 
 def test_an_interrupted_training_cell_resumes_from_its_checkpoint(tmp_path, capsys):
@@ -142,3 +152,12 @@ def test_an_interrupted_training_cell_resumes_from_its_checkpoint(tmp_path, caps
     updates = [r["update"] for r in map(json.loads, (run_dir / "metrics.jsonl").open())]
     assert updates == list(range(1, 9))
     assert len(record["result"]["curve"]["env_steps"]) == 8
+    assert (tmp_path / "cells" / cell.name / "policy.msgpack").exists()
+    # A record written before a config key existed is that key at its default, not foreign.
+    path = tmp_path / "cells" / cell.name / "cell.json"
+    old = json.loads(path.read_text())
+    del old["spec"]["config"]["tensorboard"]
+    path.write_text(json.dumps(old))
+    assert Store(tmp_path, current_spec).read(cell)["result"] == record["result"]
+    with pytest.raises(GridError, match="config.tensorboard: only in this run"):
+        Store(tmp_path).read(cell)

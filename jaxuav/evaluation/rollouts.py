@@ -56,7 +56,7 @@ def _rollout_stats(env, policy: Partial, key: jax.Array, num_episodes: int, para
     carry = jax.tree.map(lambda x: jnp.broadcast_to(x, (num_episodes, *jnp.shape(x))), init_carry)
     done = jnp.ones((num_episodes, env.num_agents), bool)
     # Placeholder per-episode stats with the right shapes, filled when each episode first ends.
-    _, _, _, _, info0 = jax.eval_shape(lambda: jax.vmap(wrapped.step, (0, 0, 0, None))(
+    _, _, _, _, info0 = jax.eval_shape(lambda: wrapped.step_envs(
         jax.random.split(key, num_episodes), state,
         jnp.zeros((num_episodes, env.num_agents, env.action_size)), params))
     stats = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), info0["episode"])
@@ -70,8 +70,9 @@ def _rollout_stats(env, policy: Partial, key: jax.Array, num_episodes: int, para
             action, carry = jax.vmap(policy)(k_acts, obs, carry, done, state.env_state)
         else:
             action, carry = jax.vmap(policy)(k_acts, obs, carry, done)
-        obs, state, _, done, info = jax.vmap(wrapped.step, (0, 0, 0, None))(
-            jax.random.split(k_step, num_episodes), state, action, params)
+        # Each env's first episode is all that is read: no new one is started.
+        obs, state, _, done, info = wrapped.step_envs(
+            jax.random.split(k_step, num_episodes), state, action, params, reset=False)
         first = info["episode_done"] & ~recorded
         stats = jax.tree.map(
             lambda new, old: jnp.where(first.reshape(-1, *[1] * (old.ndim - 1)), new, old),

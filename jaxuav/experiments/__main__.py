@@ -17,7 +17,7 @@ from pathlib import Path
 from jaxuav import rundir
 from jaxuav.config import ConfigError
 from jaxuav.experiments import EXPERIMENTS
-from jaxuav.experiments.cells import CellFailed
+from jaxuav.experiments.cells import CellFailed, current_spec
 from jaxuav.experiments.experiment import Context
 from jaxuav.experiments.grid import GridError, Store, read_finished, run_all
 
@@ -50,7 +50,7 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> int:
     args = parse(argv)
     out = Path(args.out or ("runs/experiments-quick" if args.quick else "runs/experiments"))
-    store = Store(out)
+    store = Store(out, current_spec)
     names = list(EXPERIMENTS) if args.name == "all" else [args.name]
     _cache(out)
     for name in names:

@@ -1,7 +1,7 @@
 """ctde-vs-independent (paper Fig. 5): a centralised critic against local critics, 2-8 UAVs.
 
 critic=centralised (MAPPO, CTDE) against critic=local (independent PPO: each UAV's critic
-sees only its own observation) at 2, 4, 6 and 8 UAVs, the default config otherwise; at least
+sees only its own observation) at 2, 4, 6 and 8 UAVs (2 and 4 with --quick), the default config otherwise; at least
 5 seeds at 4 UAVs and 3 at the other counts. Questions: does CTDE beat independent learning
 at each N, and does performance per UAV drop past 6 UAVs? Every return and rate is a mean
 over UAVs (r_time, r_safety and r_coverage are means over the team), so numbers at
@@ -13,7 +13,6 @@ from __future__ import annotations
 from jaxuav.experiments import report as rp
 from jaxuav.experiments.experiment import Context, Experiment, missing, results_of
 
-COUNTS = (2, 4, 6, 8)
 CRITICS = {"centralised": "CTDE (centralised critic)", "local": "independent (local critic)"}
 MIN_SEEDS = {2: 3, 4: 5, 6: 3, 8: 3}
 
@@ -25,7 +24,7 @@ class CTDEvsIndependent(Experiment):
     def groups(self, ctx: Context) -> dict[tuple[int, str], list]:
         return {(n, critic): [ctx.train([f"env.num_uavs={n}", f"critic={critic}"], s)
                               for s in range(ctx.num_seeds(MIN_SEEDS[n]))]
-                for n in COUNTS for critic in CRITICS}
+                for n in ctx.counts for critic in CRITICS}
 
     def check_cells(self, ctx: Context) -> dict[str, object]:
         return {critic: ctx.train([f"critic={critic}", f"total_timesteps={2 * ctx.steps}",
@@ -51,7 +50,7 @@ class CTDEvsIndependent(Experiment):
             return [rp.score(e, key) for e in evals.get(g, [])]
 
         answers = []
-        for n in COUNTS:
+        for n in ctx.counts:
             d_ret = rp.welch(scores((n, "centralised"), "return"), scores((n, "local"), "return"))
             d_suc = rp.welch(scores((n, "centralised"), "success_rate"),
                              scores((n, "local"), "success_rate"))
@@ -59,7 +58,7 @@ class CTDEvsIndependent(Experiment):
                             "success_difference": d_suc,
                             "verdict": rp.verdict(d_ret, "CTDE better", "independent better")})
         scaling = []
-        for a, b in zip(COUNTS, COUNTS[1:]):
+        for a, b in zip(ctx.counts, ctx.counts[1:]):
             d = rp.welch(scores((b, "centralised"), "return"), scores((a, "centralised"), "return"))
             s = rp.welch(scores((b, "centralised"), "success_rate"),
                          scores((a, "centralised"), "success_rate"))
@@ -99,7 +98,7 @@ class CTDEvsIndependent(Experiment):
     def _figure(self, ctx, groups, records):
         panels = {f"{n} UAVs": {CRITICS[c]: [r["curve"] for r in
                                              results_of(records, groups[(n, c)])]
-                                for c in CRITICS} for n in COUNTS}
+                                for c in CRITICS} for n in ctx.counts}
         rp.plot_curves(panels, [("return", "return"), ("success_rate", "UAVs at target")],
                        ctx.report_dir / "ctde-vs-independent.png",
                        "Centralised vs local critics (training curves)")

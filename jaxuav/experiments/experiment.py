@@ -13,9 +13,12 @@ from jaxuav.experiments.grid import Cell, Store
 VERSION = 1  # of the cells' specs and results; bump when a change makes old cells invalid
 
 # Full size: 1M env steps per cell (the default run's curves flatten by 0.5-1M; one check cell
-# per experiment trains 2M), 1,000 evaluation episodes. Quick: the smoke config, 2 seeds.
-FULL = {"base": None, "steps": 1_000_000, "episodes": 1000, "seeds": None}
-QUICK = {"base": "smoke", "steps": 2048, "episodes": 16, "seeds": 2}
+# per experiment trains 2M), 1,000 evaluation episodes, teams of 2, 4, 6 and 8 UAVs where an
+# experiment varies the team. Quick: the smoke config, 2 seeds, teams of 2 and 4 (every table,
+# figure and code path, at half the programs to compile).
+FULL = {"base": None, "steps": 1_000_000, "episodes": 1000, "seeds": None,
+        "counts": (2, 4, 6, 8)}
+QUICK = {"base": "smoke", "steps": 2048, "episodes": 16, "seeds": 2, "counts": (2, 4)}
 # Checkpoint every 25 updates (one chunk): a killed cell loses at most one chunk.
 COMMON = ["checkpoint_every=25", "updates_per_chunk=25"]
 # Quick: a constant lr, so a cell trained for twice the steps (the check) is the same program.
@@ -44,6 +47,11 @@ class Context:
     @property
     def steps(self) -> int:
         return self.size["steps"]
+
+    @property
+    def counts(self) -> tuple[int, ...]:
+        """The team sizes of the experiments that vary the number of UAVs."""
+        return self.size["counts"]
 
     def base(self) -> jconfig.Config:
         """The config every cell overrides: default (or smoke) at `steps` env steps."""

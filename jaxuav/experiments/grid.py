@@ -70,10 +70,13 @@ def differences(a, b, prefix: str = "") -> list[str]:
 
 
 class Store:
-    """The cells of one results folder."""
+    """The cells of one results folder. upgrade: maps a spec (or settings) read from the folder
+    to the form the current code writes (e.g. config keys added since, at their defaults), so
+    that only real differences refuse a folder."""
 
-    def __init__(self, root: str | Path):
+    def __init__(self, root: str | Path, upgrade: Callable[[dict], dict] = lambda spec: spec):
         self.root = Path(root)
+        self.upgrade = upgrade
 
     def cell_dir(self, name: str) -> Path:
         return self.root / "cells" / name
@@ -100,7 +103,7 @@ class Store:
             print(f"cell {cell.name}: {path} {why}; kept as {aside.name}, the cell runs again",
                   flush=True)
             return None
-        diff = differences(record["spec"], cell.spec)
+        diff = differences(self.upgrade(record["spec"]), cell.spec)
         if diff:
             raise GridError(f"cell {cell.name} in {self.root} was made by another version or "
                             f"config of this experiment; it differs in: {'; '.join(diff[:8])}. "
@@ -111,7 +114,7 @@ class Store:
         """Refuse a folder whose experiment was run with other settings; else record them."""
         path = self.root / experiment / "manifest.json"
         if path.exists():
-            diff = differences(json.loads(path.read_text()), settings)
+            diff = differences(self.upgrade(json.loads(path.read_text())), settings)
             if diff:
                 raise GridError(f"{self.root} holds results of {experiment} made with other "
                                 f"settings: {'; '.join(diff)}. Use another --out (or the same "

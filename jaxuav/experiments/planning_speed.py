@@ -28,7 +28,7 @@ import numpy as np
 from jaxuav import config as jconfig
 from jaxuav.experiments import report as rp
 from jaxuav.experiments.cells import EVAL_SEED, baseline_cell, fly_cell, frozen_policy
-from jaxuav.experiments.ctde import COUNTS, CTDEvsIndependent
+from jaxuav.experiments.ctde import CTDEvsIndependent
 from jaxuav.experiments.experiment import Experiment, missing
 from jaxuav.experiments.grid import Cell
 from jaxuav.registry import make_env
@@ -87,7 +87,7 @@ class PlanningSpeed(Experiment):
         ctde = CTDEvsIndependent().groups(ctx)
         calls = 50 if ctx.quick else 500
         out = {}
-        for n in COUNTS:
+        for n in ctx.counts:
             trained = ctde[(n, "centralised")][0]
             config = jconfig.override(ctx.base(), [f"env.num_uavs={n}"])
             pso = ctx.pso_config()

@@ -49,7 +49,6 @@ def rollout(agent: Agent, env, params: dict, env_params, carry: EnvCarry, key: j
     """Run num_steps; returns the new carry, transitions (T, E, ...) and the value of the
     observation after the last step, (E, K) (or (E, K, R)), for bootstrapping."""
     num_envs = carry.obs.shape[0]
-    step_env = jax.vmap(env.step, (0, 0, 0, None))
 
     def step(carry: EnvCarry, key):
         k_act, k_env = jax.random.split(key)
@@ -58,7 +57,7 @@ def rollout(agent: Agent, env, params: dict, env_params, carry: EnvCarry, key: j
         value, hidden_critic = agent.value(params, carry.hidden_critic, carry.critic_obs[None],
                                            starts)
         action, log_prob = dist.sample_and_log_prob(seed=k_act)
-        obs, env_state, reward, _, info = step_env(
+        obs, env_state, reward, _, info = env.step_envs(
             jax.random.split(k_env, num_envs), carry.env_state, action[0], env_params)
         truncated = info["truncated"]
         critic_obs = agent.critic_input(obs, info["global_state"])
