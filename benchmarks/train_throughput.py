@@ -23,8 +23,8 @@ import time
 import jax
 
 from jaxuav.config import load
-from jaxuav.mappo.trainer import Trainer, seed_keys
-from jaxuav.runner import Chunk
+from jaxuav.mappo.trainer import Trainer
+from jaxuav.runner import Chunk, initial_state
 from common import default_out, write_results  # benchmarks/common.py
 
 BASE = {"num_seeds": 1, "num_envs": 16, "rnn": "both", "env.num_uavs": 4,
@@ -68,7 +68,7 @@ def measure(case: dict, updates: int, repeats: int) -> dict:
     overrides = [f"{k}={v}" for k, v in case.items()]
     config = load(None, overrides + [f"total_timesteps={10**9}"])
     trainer = Trainer(config)
-    state = jax.jit(jax.vmap(trainer.init))(seed_keys(config))
+    state = initial_state(trainer)  # laid over config.devices, as training does
     t0 = time.perf_counter()
     compiled = Chunk(trainer, config.seed_mode, updates, state)
     compile_s = time.perf_counter() - t0
@@ -94,7 +94,8 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="fewer cases")
     ap.add_argument("--only", nargs="+", metavar="KEY=VALUE",
                     help="time only the base case and the base case with each of these "
-                         "changes, e.g. --only shield=train weights=conditioned")
+                         "changes (KEY=VALUE,KEY=VALUE for several keys at once), e.g. "
+                         "--only shield=train num_seeds=8,seed_mode=vmap")
     ap.add_argument("--peak-gflops", type=float, default=120.0,
                     help="the machine's small-matmul GFLOP/s, for the fraction column")
     ap.add_argument("--out", default=default_out(__file__, "train_throughput.json"))
@@ -105,7 +106,8 @@ def main() -> None:
     print(head)
     rows = []
     chosen = cases(args.quick) if not args.only else [dict(BASE)] + [
-        dict(BASE, **{k: _value(v) for k, v in [o.split("=", 1)]}) for o in args.only]
+        dict(BASE, **{k: _value(v) for k, v in (kv.split("=", 1) for kv in o.split(","))})
+        for o in args.only]
     for case in chosen:
         r = measure(case, args.updates, args.repeats)
         rows.append(r)
