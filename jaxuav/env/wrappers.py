@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import jax
@@ -63,72 +64,58 @@ class AutoResetWrapper:
     def active(self, state: AutoResetState) -> jax.Array:
         return self.env.active(state.env_state)
 
-    def step(self, key: jax.Array, state: AutoResetState, action: jax.Array, params: Any
+    def step(self, key: jax.Array, state: AutoResetState, action: jax.Array, params: Any,
+             reset: bool = True
              ) -> tuple[jax.Array, AutoResetState, jax.Array, jax.Array, dict[str, Any]]:
-        """One env's step: `step_envs` on a batch of one (under an outer vmap the reset is
-        computed on every step, as vmap turns its condition into a select)."""
-        one = jax.tree.map(lambda x: x[None], (key, state, action))
-        out = self.step_envs(*one, params)
-        return jax.tree.map(lambda x: x[0], out)
-
-    def step_envs(self, keys: jax.Array, state: AutoResetState, action: jax.Array, params: Any,
-                  reset: bool = True
-                  ) -> tuple[jax.Array, AutoResetState, jax.Array, jax.Array, dict[str, Any]]:
-        """Step E envs at once: keys (E,), state and action with a leading axis E; returns
-        like `step`, each with a leading axis E.
-
-        Fresh scenarios are drawn and observed only on the steps where some episode ended
-        (each env from its own reset key, so the result equals stepping each env alone, bit
-        for bit); on the other steps the step's observation is returned as it is. With few
-        envs most steps end no episode.
-        reset=False starts no new episode: an env whose episode ended steps on in its final
-        state, and its statistics keep counting (for callers that run each env's episode
-        once and read its statistics where it first ended, as evaluation does)."""
-        k_step, k_reset = jnp.moveaxis(jax.vmap(jax.random.split)(keys), 1, 0)
-        obs, env_state, rew, done, info = jax.vmap(self.env.step, (0, 0, 0, None))(
-            k_step, state.env_state, action, params)
+        """One env's step. reset=False starts no new episode: where the episode ended, the
+        env steps on in its final state and its statistics keep counting (for callers that
+        run each env's episode once and read its statistics where it first ended, as
+        evaluation does: no scenario is drawn or observed after the first)."""
+        k_step, k_reset = jax.random.split(key)
+        obs, env_state, rew, done, info = self.env.step(k_step, state.env_state, action, params)
         s = state.stats
-        metrics = self.env.episode_metrics
         stats = EpisodeStats(
-            returns=s.returns + rew[:, 0],
-            components=s.components + info["reward_components"][:, 0],
+            returns=s.returns + rew[0],
+            components=s.components + info["reward_components"][0],
             length=s.length + 1,
-            metrics={k: jax.vmap(m.update)(s.metrics[k], info["metrics"][k])
-                     for k, m in metrics.items()},
+            metrics={k: m.update(s.metrics[k], info["metrics"][k])
+                     for k, m in self.env.episode_metrics.items()},
         )
         episode_done = info["terminated"] | info["truncated"]
-        final_global_state = jax.vmap(self.env.global_state, (0, None))(env_state, params)
         info["final_obs"] = obs
-        info["final_global_state"] = final_global_state
+        info["final_global_state"] = self.env.global_state(env_state, params)
         info["episode_done"] = episode_done
         info["episode"] = {
             "return": stats.returns,
             "components": stats.components,
             "length": stats.length,
-            "arrivals": jnp.mean(info["arrived"], axis=-1, dtype=jnp.float32),
-            "crashes": jnp.mean(info["crashed"], axis=-1, dtype=jnp.float32),
-            "success": jnp.all(info["arrived"], axis=-1),
+            "arrivals": jnp.mean(info["arrived"], dtype=jnp.float32),
+            "crashes": jnp.mean(info["crashed"], dtype=jnp.float32),
+            "success": jnp.all(info["arrived"]),
             **stats.metrics,
         }
-
-        def pick(new, old):
-            return jnp.where(episode_done.reshape(-1, *[1] * (old.ndim - 1)), new, old)
-
-        def start_new_episodes(_):
-            _, fresh = jax.vmap(self.env.reset, (0, None))(k_reset, params)
-            new_state = jax.tree.map(pick, fresh, env_state)
-            # Observing the selected state once, instead of both states, leaves the finished
-            # episode's observation to `final_obs`.
-            return (new_state, jax.vmap(self.env.observe, (0, None))(new_state, params),
-                    jax.vmap(self.env.global_state, (0, None))(new_state, params))
-
         if not reset:
-            info["global_state"] = final_global_state
+            info["global_state"] = info["final_global_state"]
             return obs, AutoResetState(env_state=env_state, stats=stats), rew, done, info
-        env_state, obs, global_state = jax.lax.cond(
-            jnp.any(episode_done), start_new_episodes,
-            lambda _: (env_state, obs, final_global_state), None)
-        zero = jax.vmap(lambda _: EpisodeStats.zero(self.env))(episode_done)
-        stats = jax.tree.map(pick, zero, stats)
-        info["global_state"] = global_state
+        # A fresh scenario is drawn on every step and kept only where an episode ended (vmap
+        # turns any branch into a select). Drawing it only on steps where some episode ended,
+        # with a batch-level lax.cond, compiled the training chunk about 20% slower and was not
+        # measurably faster on CPU at 16 envs. Observing the selected state once, instead of both
+        # states, leaves the finished episode's observation to `final_obs`, which XLA drops
+        # when the caller does not use it.
+        _, reset_state = self.env.reset(k_reset, params)
+        pick = lambda new, old: jax.lax.select(  # noqa: E731
+            jnp.broadcast_to(episode_done, old.shape), new, old)
+        env_state = jax.tree.map(pick, reset_state, env_state)
+        stats = jax.tree.map(pick, EpisodeStats.zero(self.env), stats)
+        obs = self.env.observe(env_state, params)
+        # Same subexpression as obs for UAVEnv: XLA computes the observation once.
+        info["global_state"] = self.env.global_state(env_state, params)
         return obs, AutoResetState(env_state=env_state, stats=stats), rew, done, info
+
+    def step_envs(self, keys: jax.Array, state: AutoResetState, action: jax.Array, params: Any,
+                  reset: bool = True
+                  ) -> tuple[jax.Array, AutoResetState, jax.Array, jax.Array, dict[str, Any]]:
+        """`step` of E envs at once: keys (E,), state and action with a leading axis E."""
+        return jax.vmap(functools.partial(self.step, reset=reset), (0, 0, 0, None))(
+            keys, state, action, params)
