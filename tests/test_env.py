@@ -15,6 +15,7 @@ parameters are changed as data, which must not recompile.
 from __future__ import annotations
 
 import collections
+import functools
 import re
 from types import SimpleNamespace
 
@@ -1338,6 +1339,23 @@ def test_wrapper_episode_end_returns_new_first_obs_and_final_obs(J, scene, param
                                np.asarray(J.global_state(ws2.env_state, params)), atol=1e-6)
     assert float(ws2.stats.returns) == 0.0 and int(ws2.stats.length) == 0
     np.testing.assert_array_equal(crash_causes(ws2.stats.metrics), 0)
+
+
+def test_wrapper_without_reset_keeps_the_finished_episode(J, scene, params):
+    """reset=False (evaluation reads each env's first episode only): where the episode ends,
+    the state, observation and statistics are the finished episode's, not a new one's."""
+    s = scene(pos={i: [40 + 40 * i, 100, 0.5] for i in range(N)}, vel=[0, 0, -4], t=17)
+    raw = do_step(J, s, params)
+    _, ws = J.wreset(jax.random.PRNGKey(0), params)
+    ws = ws.replace(env_state=s)
+    step = jax.jit(functools.partial(J.wrapper.step, reset=False))
+    obs, ws2, rew, done, info = step(jax.random.PRNGKey(5), ws, jnp.zeros((N, 3)), params)
+    info = np_tree(info)
+    assert info["episode_done"] and info["episode"]["length"] == 1
+    np.testing.assert_array_equal(np.asarray(obs), raw.obs)
+    assert_trees_close(np_tree(ws2.env_state), np_tree(raw.state), what="env_state")
+    assert int(ws2.stats.length) == 1  # still counting: nothing was restarted
+    np.testing.assert_allclose(info["global_state"], info["final_global_state"])
 
 
 def test_wrapper_matches_raw_env_and_restarts_stats(J, params):
