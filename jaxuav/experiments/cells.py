@@ -84,7 +84,7 @@ def _train_and_evaluate(spec: dict, cell_dir: Path) -> dict:
     resume = (run_dir / rundir.CONFIG).exists()
     if resume:
         saved = json.loads((run_dir / rundir.CONFIG).read_text())
-        diff = differences(saved, spec["config"])
+        diff = differences(jconfig.from_dict(saved).to_dict(), spec["config"])
         if diff:
             raise CellFailed(f"{run_dir}: an interrupted run with another config "
                              f"({'; '.join(diff[:5])}); remove it to redo the cell")
