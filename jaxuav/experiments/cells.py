@@ -35,14 +35,14 @@ class CellFailed(RuntimeError):
     """A cell's work stopped (training exited non-zero); rerunning resumes it."""
 
 
+CONFIG_ENTRIES = ("config", "policy_config", "base")  # the spec entries that hold a config
+
+
 def current_spec(spec: dict) -> dict:
     """A spec (or experiment settings) read from a results folder, its configs completed with
     the defaults of keys added since it was written (which keep the old behaviour)."""
     return {k: jconfig.from_dict(v).to_dict() if k in CONFIG_ENTRIES else v
             for k, v in spec.items()}
-
-
-CONFIG_ENTRIES = ("config", "policy_config", "base")  # the spec entries that hold a config
 
 
 def changed_keys(config: jconfig.Config, base: jconfig.Config) -> dict:

@@ -1,9 +1,9 @@
 """ctde-vs-independent (paper Fig. 5): a centralised critic against local critics, 2-8 UAVs.
 
 critic=centralised (MAPPO, CTDE) against critic=local (independent PPO: each UAV's critic
-sees only its own observation) at 2, 4, 6 and 8 UAVs (2 and 4 with --quick), the default config otherwise; at least
-5 seeds at 4 UAVs and 3 at the other counts. Questions: does CTDE beat independent learning
-at each N, and does performance per UAV drop past 6 UAVs? Every return and rate is a mean
+sees only its own observation) at 2, 4, 6 and 8 UAVs (2 and 4 with --quick), the default
+config otherwise; at least 5 seeds at 4 UAVs and 3 at the other counts. Questions: does CTDE
+beat independent learning at each N, and does performance per UAV drop past 6 UAVs? Every return and rate is a mean
 over UAVs (r_time, r_safety and r_coverage are means over the team), so numbers at
 different N are per-UAV numbers. One check: seed 0 at 4 UAVs trained for twice the steps.
 """
