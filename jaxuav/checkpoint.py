@@ -22,6 +22,7 @@ from typing import Any, Callable, TypeVar
 
 import jax
 import orbax.checkpoint as ocp
+from jax.experimental import multihost_utils
 
 import jaxuav
 from jaxuav.config import PLACEMENT_KEYS
@@ -97,8 +98,11 @@ def set_aside(mgr: ocp.CheckpointManager, step: int, reason: str) -> Path:
     while (root / f"{step}-{n}").exists():
         n += 1
     dst = root / f"{step}-{n}"
-    os.replace(step_dir(mgr, step), dst)
-    (dst / "REASON.txt").write_text(reason + "\n")
+    if jax.process_index() == 0:  # one mover; the others wait for the move, then look again
+        os.replace(step_dir(mgr, step), dst)
+        (dst / "REASON.txt").write_text(reason + "\n")
+    if jax.process_count() > 1:
+        multihost_utils.sync_global_devices(f"jaxuav set aside {step}")
     mgr.reload()
     return dst
 
@@ -112,7 +116,7 @@ def save(mgr: ocp.CheckpointManager, step: int, state: Any, config_dict: dict) -
                                      f"{step} (it held an earlier attempt at these updates)")
         warn(f"checkpoint {step} already existed; moved it to {moved} and saving anew")
     meta = {"format_version": FORMAT_VERSION, "jaxuav_version": jaxuav.__version__,
-            "update": int(step), "config": config_dict}
+            "update": int(step), "config": config_dict, "processes": jax.process_count()}
     saved = mgr.save(step, args=ocp.args.Composite(
         state=ocp.args.StandardSave(_to_saveable(state)), meta=ocp.args.JsonSave(meta)),
         force=True)
@@ -174,6 +178,11 @@ def restore(mgr: ocp.CheckpointManager, step: int, template: Any, config_dict: d
     """The state saved at `step`, checked against this run's config and the template's
     shapes and dtypes; raises CheckpointError naming the step and the problem."""
     meta = read_meta(mgr, step)
+    processes = meta.get("processes", 1)
+    if processes != jax.process_count():
+        raise CheckpointError(f"checkpoint {step}: saved by a run of {processes} process(es), "
+                              f"but this run has {jax.process_count()} (--num-processes); "
+                              f"resume it with {processes}")
     saved = meta.get("config", {})
     # Placement (the device count) may change between a save and a restore.
     diff = sorted(k for k in set(saved) | set(config_dict)

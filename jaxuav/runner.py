@@ -33,7 +33,7 @@ import numpy as np
 from jax.experimental import checkify
 
 from jaxuav import checkpoint, rundir
-from jaxuav.devices import Layout, device_count, problems as device_problems
+from jaxuav.devices import Layout, device_count, is_primary, problems as device_problems
 from jaxuav.config import PLACEMENT_KEYS, Config, ConfigError, from_dict, load, override
 from jaxuav.mappo.trainer import RunnerState, Trainer, seed_keys
 
@@ -127,14 +127,23 @@ def compiled_chunk(trainer: Trainer, mode: str, num_updates: int, state: RunnerS
 
 
 def initial_state(trainer: Trainer) -> RunnerState:
-    """The fresh training state of every seed, (seeds, ...); its program compiled once per
-    process (`_compiled_once`)."""
-    keys = seed_keys(trainer.config)
-    init = _compiled_once(trainer.config, ["init"],
-                          lambda: jax.jit(jax.vmap(trainer.init)).lower(keys).compile())
+    """The fresh training state of every seed, (seeds, ...), on its layout; its program
+    compiled once per process (`_compiled_once`)."""
+    # Raw key data on the host: the same input on every process of a multi-process run.
+    raw = np.asarray(jax.random.key_data(seed_keys(trainer.config)))
     layout = Layout.of(trainer.config)
-    state = init(keys)
-    return state if layout is None else layout.place(state, env_axis=1)
+
+    def init(raw_keys):
+        return jax.vmap(trainer.init)(jax.random.wrap_key_data(raw_keys))
+
+    def compile_init():
+        if layout is None:
+            return jax.jit(init).lower(raw).compile()
+        shardings = layout.shardings(jax.eval_shape(init, raw), env_axis=1)
+        return jax.jit(init, in_shardings=layout.replicated,
+                       out_shardings=shardings).lower(raw).compile()
+
+    return _compiled_once(trainer.config, ["init"], compile_init)(raw)
 
 
 class NonFiniteError(RuntimeError):
@@ -248,7 +257,9 @@ def run(config: Config, run_dir: str | Path, resume: bool = False, progress: boo
     finally:
         session.close()
     if code == 0 and session.done_updates == config.num_updates:
-        _finish(session.run_dir, config, session.elapsed, session.compile_s, learning_curve)
+        if is_primary():
+            _finish(session.run_dir, config, session.elapsed, session.compile_s,
+                    learning_curve)
     elif code == 0:
         print(f"stopped after {session.done_updates}/{config.num_updates} updates as asked; "
               f"continue with:\n  python -m jaxuav.train --resume {session.run_dir}")
@@ -287,7 +298,8 @@ class TrainingRun:
                                f"continue it with `python -m jaxuav.train --resume {run_dir}` "
                                f"or choose another directory"])
         run_dir.mkdir(parents=True, exist_ok=True)
-        if not resume or checkpoint.saved_config(run_dir) != self.config_dict:
+        primary = is_primary()  # only process 0 of a multi-process run writes files
+        if primary and (not resume or checkpoint.saved_config(run_dir) != self.config_dict):
             # A resumed run keeps its config but for a new placement, which later resumes
             # keep too.
             rundir.write_json(run_dir / rundir.CONFIG, self.config_dict)
@@ -314,6 +326,8 @@ class TrainingRun:
                   f"saved config")
         self.state = state
         self.last_saved = self.done_updates
+        if not primary:
+            return
         rundir.trim_metrics(self.metrics_path, self.done_updates)
         self.log = rundir.MetricsLog(self.metrics_path)
         if self.config.tensorboard:
@@ -340,8 +354,9 @@ class TrainingRun:
               f"rnn={config.rnn}/{config.cell}, "
               f"{'weights conditioned' if config.weights == 'conditioned' else 'fixed weights'}"
               f", seeds by {self.mode} on {device_count(config)} "
-              f"{jax.devices()[0].platform} device(s); run dir {self.run_dir}", flush=True)
-        bar = _progress(total, self.done_updates, progress)
+              f"{jax.devices()[0].platform} device(s){_processes()}; run dir {self.run_dir}",
+              flush=True)
+        bar = _progress(total, self.done_updates, progress and is_primary())
         start = time.perf_counter()
         chunks: dict[int, Chunk] = {}
         code = 0
@@ -363,8 +378,9 @@ class TrainingRun:
                         break
                     self._log(metrics, n, steps_per_s, time.perf_counter() - start)
                     self.done_updates += n
-                    _advance(bar, n, metrics, steps_per_s,
-                             self.done_updates * config.env_steps_per_update)
+                    if is_primary():
+                        _advance(bar, n, metrics, steps_per_s,
+                                 self.done_updates * config.env_steps_per_update)
                     every = config.checkpoint_every
                     if self.done_updates // every > self.last_saved // every \
                             or self.done_updates == stop_at or interrupt.requested:
@@ -407,6 +423,8 @@ class TrainingRun:
         return problem, metrics, steps / dt
 
     def _log(self, metrics: dict, n: int, steps_per_s: float, elapsed: float) -> None:
+        if self.log is None:  # not process 0
+            return
         rows = _rows(metrics, self.done_updates, self.config, steps_per_s, elapsed)
         try:
             self.log.append(rows)
@@ -425,6 +443,12 @@ class TrainingRun:
                              f"{checkpoint.step_dir(self.mgr, step)}: "
                              f"{type(err).__name__}: {err}") from err
         self.last_saved = step
+
+
+def _processes() -> str:
+    """", process I of P" in a multi-process run, else ""."""
+    p = jax.process_count()
+    return f", process {jax.process_index()} of {p}" if p > 1 else ""
 
 
 def _progress(total: int, initial: int, enabled: bool):

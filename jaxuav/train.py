@@ -8,6 +8,7 @@ import sys
 
 from jaxuav.checkpoint import CheckpointError
 from jaxuav.config import ConfigError
+from jaxuav.devices import initialize
 from jaxuav.mappo.trainer import RunnerState, Trainer, make_train
 from jaxuav.registry import make_env
 from jaxuav.runner import run_training
@@ -27,6 +28,19 @@ def main(argv: list[str] | None = None) -> int:
                     help="stop (with a checkpoint) after N more updates; resume later")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     ap.add_argument("--help-config", action="store_true", help="list every config key")
+    many = ap.add_argument_group(
+        "several hosts", "One process per host (or per GPU), all started with the same "
+        "arguments and a shared --out; the envs are split over every process's devices "
+        "(devices=auto). Left out, the coordinator, process count and id come from the "
+        "cluster's environment as JAX detects it (SLURM, Open MPI, ...).")
+    many.add_argument("--distributed", action="store_true",
+                      help="join a multi-process run (jax.distributed.initialize)")
+    many.add_argument("--coordinator", metavar="HOST:PORT",
+                      help="process 0's address, where every process meets")
+    many.add_argument("--num-processes", type=int, metavar="P", help="processes in the run")
+    many.add_argument("--process-id", type=int, metavar="I", help="this process, 0..P-1")
+    many.add_argument("--coordinator-timeout", type=int, default=120, metavar="S",
+                      help="seconds to wait for every process to join (default 120)")
     ap.add_argument("overrides", nargs="*", help="key=value, e.g. lr=3e-4 env.num_uavs=8")
     args = ap.parse_intermixed_args(argv)
     if args.help_config:
@@ -34,6 +48,10 @@ def main(argv: list[str] | None = None) -> int:
         print(describe())
         return 0
     try:
+        if args.distributed or args.coordinator or args.num_processes or \
+                args.process_id is not None:
+            initialize(args.coordinator, args.num_processes, args.process_id,
+                       args.coordinator_timeout)
         return run_training(args.config, args.overrides, out=args.out, resume=args.resume,
                             progress=not args.no_progress, max_updates=args.max_updates)
     except (ConfigError, CheckpointError) as err:

@@ -19,6 +19,14 @@ from pathlib import Path
 
 # Keep XLA's CPU thread pool small on CI-sized machines (2 cores) unless the caller says otherwise.
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")
+# For subprocesses whose tiny programs cost far more to compile than to run and whose results
+# are only compared among themselves (the quick experiments, the forced-device runs): no
+# backend optimisation, no expensive LLVM passes, XLA's older CPU fusion path. The smoke
+# trainer's chunk then compiles in 2.4 s instead of 7.3 s. Not for learning tests: with the
+# older fusion path the weight-conditioned short run learns differently (benchmarks/RESULTS.md).
+COMPILE_BOUND_FLAGS = ("--xla_backend_optimization_level=0 "
+                       "--xla_llvm_disable_expensive_passes=true "
+                       "--xla_cpu_use_fusion_emitters=false")
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", tempfile.mkdtemp(prefix="jaxuav-tests-xla-"))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
@@ -51,11 +59,17 @@ def metric_rows(run_dir: Path) -> list[dict]:
 
 def final_arrays(run_dir: Path, step: int) -> dict[str, np.ndarray]:
     """Every array saved in checkpoint `step` of a run, by leaf name."""
+    import jax
+
     from jaxuav import checkpoint
 
     mgr = checkpoint.manager(run_dir, 3)
+    # Onto this process's first device, wherever the run kept them (several devices or hosts).
+    here = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+    target = {k: jax.ShapeDtypeStruct(m.shape, m.dtype, sharding=here)
+              for k, m in checkpoint.read_array_metadata(mgr, step).items()}
     arrays = mgr.restore(step, args=checkpoint.ocp.args.Composite(
-        state=checkpoint.ocp.args.StandardRestore())).state
+        state=checkpoint.ocp.args.StandardRestore(target))).state
     mgr.close()
     return {k: np.asarray(v) for k, v in arrays.items()}
 

@@ -10,6 +10,7 @@ import sys
 
 import pytest
 
+from conftest import COMPILE_BOUND_FLAGS
 from jaxuav import config as jconfig
 from jaxuav.experiments import EXPERIMENTS
 from jaxuav.experiments.__main__ import main
@@ -25,12 +26,11 @@ FIGURES = {"ctde-vs-independent": "ctde-vs-independent.png",
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory):
     """Every experiment at --quick size, into one results folder (cells are shared), as a
-    user runs it. Its tiny programs cost more to compile than to run, so this process
-    compiles with XLA's backend optimisation and expensive LLVM passes off (under half the
-    compile time)."""
+    user runs it. Its tiny programs cost more to compile than to run: compiled with
+    COMPILE_BOUND_FLAGS."""
     out = tmp_path_factory.mktemp("experiments")
-    env = {**os.environ, "XLA_FLAGS": os.environ.get("XLA_FLAGS", "") +
-           " --xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"}
+    env = {**os.environ,
+           "XLA_FLAGS": os.environ.get("XLA_FLAGS", "") + " " + COMPILE_BOUND_FLAGS}
     done = subprocess.run([sys.executable, "-m", "jaxuav.experiments", "all", "--quick",
                            "--out", str(out)], env=env, capture_output=True, text=True)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
@@ -102,6 +102,36 @@ def test_foreign_folders_and_unknown_names_are_refused(quick, capsys):
     with pytest.raises(SystemExit):
         main(["fig-9"])
     assert "known: ctde-vs-independent, rnn-placement" in capsys.readouterr().err
+
+
+def _without_timings(results: dict) -> dict:
+    return {k: v for k, v in results.items() if k not in ("cells", "cpu_s")}
+
+
+@pytest.mark.slow
+def test_a_ray_dispatched_grid_gives_the_local_runners_tables(quick, tmp_path, capsys):
+    """One seed of the quick ctde grid as Ray tasks on a local Ray instance (this machine's
+    cores: two workers here), against the local runner's cells of that seed."""
+    pytest.importorskip("ray")
+    env = {**os.environ,
+           "XLA_FLAGS": os.environ.get("XLA_FLAGS", "") + " " + COMPILE_BOUND_FLAGS}
+    on_ray = tmp_path / "ray"
+    done = subprocess.run([sys.executable, "-m", "jaxuav.experiments", "ctde-vs-independent",
+                           "--quick", "--seeds", "1", "--out", str(on_ray), "--ray", "local"],
+                          env=env, capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    assert "[6/6]" in done.stdout
+    assert main(["ctde-vs-independent", "--quick", "--seeds", "1", "--out", str(quick),
+                 "--report", "--report-dir", str(tmp_path / "local")]) == 0
+    local = json.loads((tmp_path / "local" / "ctde-vs-independent" / "results.json").read_text())
+    remote = json.loads((on_ray / "ctde-vs-independent" / "results.json").read_text())
+    assert _without_timings(remote) == _without_timings(local)
+    # An address where no cluster listens is refused by name, within its timeout.
+    capsys.readouterr()
+    assert main(["ctde-vs-independent", "--quick", "--seeds", "1", "--out", str(on_ray),
+                 "--ray", "127.0.0.1:1", "--ray-timeout", "1"]) == 2
+    assert "--ray: this process found nothing at 127.0.0.1:1 within 1 s" in \
+        capsys.readouterr().err
 
 
 def _toy(name, spec, calls, keeps=()):

@@ -98,7 +98,9 @@ def test_uav_env_under_jaxmarl_log_wrapper_matches_jaxuav_episodes(uav):
     returns, lengths = info_m["returned_episode_returns"][ended], info_m[
         "returned_episode_lengths"][ended]
     for i in range(len(agents)):
-        np.testing.assert_allclose(returns[:, i], info_j["episode"]["return"][ended], rtol=1e-5)
+        # Float sums of the same rewards in another order: a return near 0 needs an atol.
+        np.testing.assert_allclose(returns[:, i], info_j["episode"]["return"][ended],
+                                   rtol=1e-5, atol=1e-6)
         np.testing.assert_array_equal(lengths[:, i], info_j["episode"]["length"][ended])
     assert np.all((lengths >= 1) & (lengths <= MAX_STEPS)) and np.any(lengths == MAX_STEPS)
     np.testing.assert_array_equal(info_m["returned_episode"], np.stack([ended] * 2, -1))

@@ -38,6 +38,16 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
                                          "OUT/NAME/)")
     ap.add_argument("--report", action="store_true", help="only write the tables and figures "
                                                           "of the cells that exist")
+    ap.add_argument("--ray", metavar="ADDRESS",
+                    help="run the cells as tasks on a Ray cluster: 'local' (start one here), "
+                         "'auto' (the one `ray start` runs here) or HOST:PORT; --out must be "
+                         "on storage every node sees (needs the ray extra)")
+    ap.add_argument("--ray-timeout", type=float, default=30.0, metavar="S",
+                    help="seconds to wait for the Ray cluster at ADDRESS to answer (default 30)")
+    ap.add_argument("--cell-cpus", type=float, default=1.0, metavar="N",
+                    help="CPUs each cell's task asks of Ray (default 1)")
+    ap.add_argument("--cell-gpus", type=float, default=0.0, metavar="N",
+                    help="GPUs each cell's task asks of Ray (default 0)")
     args = ap.parse_args(argv)
     known = [*EXPERIMENTS, "all"]
     if args.name not in known:
@@ -53,33 +63,52 @@ def main(argv: list[str] | None = None) -> int:
     store = Store(out, current_spec)
     names = list(EXPERIMENTS) if args.name == "all" else [args.name]
     _cache(out)
-    for name in names:
-        exp = EXPERIMENTS[name]
-        report_dir = Path(args.report_dir or out) / name
-        report_dir.mkdir(parents=True, exist_ok=True)
-        ctx = Context(args.quick, args.seeds, store, report_dir)
-        t0 = time.perf_counter()
-        try:
-            store.check_manifest(name, ctx.settings())
-            if args.report:
-                records = read_finished(store, lambda rec, e=exp, c=ctx: e.cells(c, rec))
-            else:
-                print(f"{name}: {exp.about}; results in {out}", flush=True)
-                records = run_all(store, lambda rec, e=exp, c=ctx: e.cells(c, rec))
-        except (GridError, CellFailed, ConfigError) as err:
-            print(f"error: {err}", file=sys.stderr)
-            return 2
-        md, data = exp.report(ctx, records)
-        data = {"experiment": name, "about": exp.about, "settings": ctx.settings(),
-                "cells": {k: {"wall_s": r["wall_s"], "host": r["host"]}
-                          for k, r in records.items()},
-                "cpu_s": sum(r["wall_s"] for r in records.values()), **data}
-        title = f"# {name}\n\n{exp.about}. {'Quick size. ' if args.quick else ''}"
-        (report_dir / "results.md").write_text(f"{title}\n\n{md}\n")
-        rundir.write_json(report_dir / "results.json", json.loads(json.dumps(data)))
-        print(md)
-        print(f"{name}: wrote {report_dir / 'results.md'} and results.json "
-              f"({time.perf_counter() - t0:.0f} s)")
+    pool = None
+    try:
+        if args.ray and not args.report:
+            from jaxuav.experiments.cluster import RayCells
+            pool = RayCells(args.ray, args.cell_cpus, args.cell_gpus, args.ray_timeout)
+        for name in names:
+            code = _experiment(name, args, out, store, pool)
+            if code:
+                return code
+    except (GridError, ConfigError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    finally:
+        if pool is not None:
+            pool.close()
+    return 0
+
+
+def _experiment(name: str, args: argparse.Namespace, out: Path, store: Store, pool) -> int:
+    """Run (or only report) one experiment; the exit code."""
+    exp = EXPERIMENTS[name]
+    report_dir = Path(args.report_dir or out) / name
+    report_dir.mkdir(parents=True, exist_ok=True)
+    ctx = Context(args.quick, args.seeds, store, report_dir)
+    t0 = time.perf_counter()
+    try:
+        store.check_manifest(name, ctx.settings())
+        if args.report:
+            records = read_finished(store, lambda rec, e=exp, c=ctx: e.cells(c, rec))
+        else:
+            print(f"{name}: {exp.about}; results in {out}", flush=True)
+            records = run_all(store, lambda rec, e=exp, c=ctx: e.cells(c, rec), pool=pool)
+    except (GridError, CellFailed, ConfigError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    md, data = exp.report(ctx, records)
+    data = {"experiment": name, "about": exp.about, "settings": ctx.settings(),
+            "cells": {k: {"wall_s": r["wall_s"], "host": r["host"]}
+                      for k, r in records.items()},
+            "cpu_s": sum(r["wall_s"] for r in records.values()), **data}
+    title = f"# {name}\n\n{exp.about}. {'Quick size. ' if args.quick else ''}"
+    (report_dir / "results.md").write_text(f"{title}\n\n{md}\n")
+    rundir.write_json(report_dir / "results.json", json.loads(json.dumps(data)))
+    print(md)
+    print(f"{name}: wrote {report_dir / 'results.md'} and results.json "
+          f"({time.perf_counter() - t0:.0f} s)")
     return 0
 
 

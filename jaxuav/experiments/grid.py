@@ -196,36 +196,48 @@ def _time_left(left: list[Cell], taken: dict[str, list[float]]) -> float:
 
 
 def run_all(store: Store, cells: Callable[[dict], list[Cell]],
-            log: Callable[[str], None] = functools.partial(print, flush=True)
-            ) -> dict[str, dict]:
+            log: Callable[[str], None] = functools.partial(print, flush=True),
+            pool=None) -> dict[str, dict]:
     """Run every cell not yet finished; {name: record} of every finished cell.
 
     cells(records) gives the cells to run given the finished records so far, so cells that
     depend on others' results (e.g. the best placement) appear once those exist. Progress:
     cells done / total and the time left, estimated from the cost of the cells run so far.
+    pool: None runs the cells here, one after another; a pool (`cluster.RayCells`) is given
+    every cell that can run now, and runs them side by side.
     """
     records = read_finished(store, cells)
     log(f"{len(records)}/{len(cells(records))} cells finished already")
     taken: dict[str, list[float]] = {}  # kind -> seconds per cell run now, per unit of cost
-    busy: set[str] = set()
+    busy: set[str] = set()  # held by another process
+    running: dict = {}  # pool task -> cell
     while True:
         records.update(read_finished(store, cells, records))
-        pending = [c for c in cells(records) if c.name not in records and c.name not in busy]
-        if not pending:
+        started = {c.name for c in running.values()}
+        pending = [c for c in cells(records)
+                   if c.name not in records and c.name not in busy and c.name not in started]
+        if pool is None and pending:
+            c, t0 = pending[0], time.perf_counter()
+            record = store.run(c)
+        elif pool is not None and (pending or running):
+            for c in pending:
+                running[pool.submit(store, c)] = c
+            task, record = pool.wait(list(running))
+            c = running.pop(task)
+        else:
             break
-        c = pending[0]
-        t0 = time.perf_counter()
-        record = store.run(c)
         if record is None:
             log(f"cell {c.name}: another process is working on it; skipped")
             busy.add(c.name)
             continue
         records[c.name] = record
-        seconds = time.perf_counter() - t0
+        seconds = time.perf_counter() - t0 if pool is None else record["wall_s"]
         taken.setdefault(c.spec.get("kind", ""), []).append(seconds / c.cost)
         total = cells(records)
         left = [x for x in total if x.name not in records and x.name not in busy]
         done = sum(x.name in records for x in total)
+        side_by_side = f" ({len(running)} running)" if running else ""
         log(f"[{done}/{len(total)}] {c.name}: {seconds:.0f} s; about "
-            f"{_time_left(left, taken) / 60:.0f} min left")
+            f"{_time_left(left, taken) / 60 / max(1, len(running)):.0f} min left"
+            f"{side_by_side}")
     return records
