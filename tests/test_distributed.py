@@ -8,6 +8,7 @@ flag, with another; a process that finds no coordinator says so within its timeo
 """
 
 import json
+import os
 import socket
 import subprocess
 import sys
@@ -15,12 +16,18 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import CONFIGS, final_arrays, metric_rows
-from jaxuav import runner
-from jaxuav.config import load
+from conftest import COMPILE_BOUND_FLAGS, CONFIGS, final_arrays, metric_rows
 
 OVERRIDES = ["total_timesteps=1024", "updates_per_chunk=2", "checkpoint_every=2"]  # 4 updates
 TRAIN = [sys.executable, "-m", "jaxuav.train", "--no-progress"]
+SMOKE = ["--config", str(CONFIGS / "smoke.toml")]
+# Every process of this file, the one-process reference included, compiles alike.
+ENV = {**os.environ, "XLA_FLAGS": os.environ.get("XLA_FLAGS", "") + " " + COMPILE_BOUND_FLAGS}
+
+
+def train(*args: str, timeout: int = 600) -> subprocess.CompletedProcess:
+    return subprocess.run([*TRAIN, *args], capture_output=True, text=True, env=ENV,
+                          timeout=timeout)
 
 
 def free_port() -> int:
@@ -35,7 +42,7 @@ def both(*args: str) -> list[subprocess.CompletedProcess]:
     procs = [subprocess.Popen([*TRAIN, *args, "--distributed", "--coordinator", address,
                                "--num-processes", "2", "--process-id", str(i),
                                "--coordinator-timeout", "60"],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
              for i in range(2)]
     out = []
     for p in procs:
@@ -51,18 +58,18 @@ def close(a: float, b: float, tol: float = 1e-4) -> bool:
 @pytest.mark.slow
 def test_two_processes_train_as_one_and_resume_only_with_two(tmp_path):
     one = tmp_path / "one"
-    assert runner.run(load(CONFIGS / "smoke.toml", OVERRIDES), one, progress=False) == 0
+    reference = train(*SMOKE, "--out", str(one), *OVERRIDES)
+    assert reference.returncode == 0, reference.stderr[-3000:]
     run_dir = tmp_path / "two"
 
-    first = both("--config", str(CONFIGS / "smoke.toml"), "--out", str(run_dir),
-                 "--max-updates", "2", "devices=auto", *OVERRIDES)
+    first = both(*SMOKE, "--out", str(run_dir), "--max-updates", "2", "devices=auto",
+                 *OVERRIDES)
     for i, p in enumerate(first):
         assert p.returncode == 0, f"process {i}:\n{p.stdout[-1500:]}\n{p.stderr[-3000:]}"
     assert "on 2 cpu device(s), process 0 of 2" in first[0].stdout
     assert "process 1 of 2" in first[1].stdout
 
-    alone = subprocess.run([*TRAIN, "--resume", str(run_dir)], capture_output=True, text=True,
-                           timeout=600)
+    alone = train("--resume", str(run_dir))
     assert alone.returncode == 2
     assert "saved by a run of 2 process(es), but this run has 1 (--num-processes)" \
         in alone.stderr, alone.stderr[-2000:]
@@ -88,11 +95,9 @@ def test_two_processes_train_as_one_and_resume_only_with_two(tmp_path):
 
 
 def test_a_process_that_finds_no_coordinator_says_so_within_its_timeout(tmp_path):
-    done = subprocess.run([*TRAIN, "--config", str(CONFIGS / "smoke.toml"),
-                           "--out", str(tmp_path / "run"), "--distributed",
-                           "--coordinator", f"127.0.0.1:{free_port()}", "--num-processes", "2",
-                           "--process-id", "1", "--coordinator-timeout", "2"],
-                          capture_output=True, text=True, timeout=120)
+    done = train(*SMOKE, "--out", str(tmp_path / "run"), "--distributed",
+                 "--coordinator", f"127.0.0.1:{free_port()}", "--num-processes", "2",
+                 "--process-id", "1", "--coordinator-timeout", "2", timeout=120)
     assert done.returncode == 2
     assert "--coordinator: process 1 of 2 found nothing at 127.0.0.1:" in done.stderr
     assert "within 2 s: start process 0 there" in done.stderr
