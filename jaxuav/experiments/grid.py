@@ -236,8 +236,8 @@ def run_all(store: Store, cells: Callable[[dict], list[Cell]],
         total = cells(records)
         left = [x for x in total if x.name not in records and x.name not in busy]
         done = sum(x.name in records for x in total)
-        side_by_side = f" ({len(running)} running)" if running else ""
+        # With a pool the cells in flight share its workers: a rough estimate divides by them.
+        in_flight = f" ({len(running)} in flight)" if running else ""
         log(f"[{done}/{len(total)}] {c.name}: {seconds:.0f} s; about "
-            f"{_time_left(left, taken) / 60 / max(1, len(running)):.0f} min left"
-            f"{side_by_side}")
+            f"{_time_left(left, taken) / 60 / max(1, len(running)):.0f} min left{in_flight}")
     return records
