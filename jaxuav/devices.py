@@ -1,6 +1,6 @@
 """Laying a training state over several devices: one program, the envs split between them.
 
-With `devices = N` (or "auto": every local device) the env axis of the training state (the env
+With `devices = N` (or "auto": every device, of every process) the env axis of the training state (the env
 states, observations and recurrent states of the rollout) is laid over a 1-D `jax.make_mesh`
 mesh, axis "envs", with `NamedSharding`; parameters, optimiser state and keys are replicated.
 The compiled rollout-and-update is the same program as on one device, partitioned by XLA
