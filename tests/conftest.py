@@ -5,6 +5,14 @@ subprocess a test starts, which inherits the environment) uses one persistent XL
 cache for the session, so the same smoke-sized trainer is compiled once, not once per process.
 The cache returns the very executable that was compiled, so results are unchanged.
 
+Tests compile with XLA's older CPU fusion path (`FAST_COMPILE_FLAGS`): the same programs
+compile in about a third less time and run as fast, and their results differ from XLA's defaults
+by float rounding only (1.8e-7 at most over a 300-step rollout of 16 envs). Training amplifies
+rounding, though: after 10 updates parameters differ by 1e-2, and a short weight-conditioned run
+learned its weights less well under it (benchmarks/RESULTS.md). So a test that judges what a run
+learns is marked `xla_defaults` and runs in a fresh interpreter under XLA's defaults, the flags
+the product runs with.
+
 The environment tests jit-compile each distinct function once per module (module-scoped
 fixtures); hypothesis examples then reuse those compiled functions, so per-example deadlines are
 meaningless (the first example may include a compile) and are disabled.
@@ -14,16 +22,23 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
 # Keep XLA's CPU thread pool small on CI-sized machines (2 cores) unless the caller says otherwise.
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")
+USER_XLA_FLAGS = os.environ.get("XLA_FLAGS")
+DEFAULT_FLAGS = "--xla_cpu_multi_thread_eigen=false"
+FAST_COMPILE_FLAGS = DEFAULT_FLAGS + " --xla_cpu_use_fusion_emitters=false"
+UNDER_DEFAULTS = "JAXUAV_TEST_UNDER_XLA_DEFAULTS"  # set in the fresh interpreter of such a test
+if USER_XLA_FLAGS is None:
+    os.environ["XLA_FLAGS"] = DEFAULT_FLAGS if os.environ.get(UNDER_DEFAULTS) \
+        else FAST_COMPILE_FLAGS
 # For subprocesses whose tiny programs cost far more to compile than to run and whose results
 # are only compared among themselves (the quick experiments, the forced-device runs): no
 # backend optimisation, no expensive LLVM passes, XLA's older CPU fusion path. The smoke
-# trainer's chunk then compiles in 2.4 s instead of 7.3 s. Not for learning tests: with the
-# older fusion path the weight-conditioned short run learns differently (benchmarks/RESULTS.md).
+# trainer's chunk then compiles in 2.4 s instead of 7.3 s.
 COMPILE_BOUND_FLAGS = ("--xla_backend_optimization_level=0 "
                        "--xla_llvm_disable_expensive_passes=true "
                        "--xla_cpu_use_fusion_emitters=false")
@@ -113,3 +128,18 @@ def pytest_collection_modifyitems(config, items):
     """The longest test file first, so one worker runs it while the other takes the rest
     (each file goes to one worker: --dist loadfile)."""
     items.sort(key=lambda item: item.path.name not in LONGEST_FIRST)
+
+
+def pytest_pyfunc_call(pyfuncitem):
+    """An `xla_defaults` test runs in a fresh interpreter (this one's flags are fixed at its
+    first compile): `python -m pytest NODEID` under XLA's defaults, or the caller's flags."""
+    if pyfuncitem.get_closest_marker("xla_defaults") is None or os.environ.get(UNDER_DEFAULTS):
+        return None
+    env = {**os.environ, UNDER_DEFAULTS: "1", "XLA_FLAGS": USER_XLA_FLAGS or DEFAULT_FLAGS}
+    done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-o", "addopts=",
+                           "-p", "no:cacheprovider", pyfuncitem.nodeid], cwd=ROOT, env=env,
+                          capture_output=True, text=True)
+    if done.returncode != 0:
+        pytest.fail(f"under XLA's default flags, in a fresh interpreter:\n"
+                    f"{done.stdout[-6000:]}{done.stderr[-2000:]}", pytrace=False)
+    return True

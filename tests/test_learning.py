@@ -45,6 +45,7 @@ def random_policy_stats(config, num_envs=64):
 
 
 @pytest.mark.slow
+@pytest.mark.xla_defaults
 def test_short_run_learns_to_reach_targets():
     config = load(None, EASY)
     _, metrics = train_in_one_program(config)
@@ -59,6 +60,7 @@ def test_short_run_learns_to_reach_targets():
 
 
 @pytest.mark.slow
+@pytest.mark.xla_defaults
 def test_short_run_with_the_safety_filter_in_training_learns():
     config = load(None, EASY + ["shield=train"])
     _, metrics = train_in_one_program(config)

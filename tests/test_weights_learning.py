@@ -19,6 +19,7 @@ TIME, COVERAGE = [0.9, 0.05, 0.05], [0.05, 0.05, 0.9]
 
 
 @pytest.mark.slow
+@pytest.mark.xla_defaults
 def test_changing_the_weights_at_evaluation_changes_behaviour_as_asked():
     config = load(None, EASY)
     state, _ = train_in_one_program(config)

@@ -44,6 +44,11 @@ class RayCells:
             wait_for(host_port, timeout_s, "--ray", "this process",
                      "no Ray cluster listens there; start one with `ray start --head`, or "
                      "check the address")
+        if address == "local":
+            # Ray starts its workers at nice 15 (to keep a shared node's driver responsive);
+            # on this machine the cells are the work, so they run at the local runner's
+            # priority. Beside another busy process a niced cell ran 3-4x slower.
+            os.environ.setdefault("RAY_worker_niceness", "0")
         try:
             # Workers inherit this process's environment (XLA flags, the cache directory).
             ray.init(address=None if address == "local" else address,
