@@ -28,11 +28,14 @@ import tempfile
 from pathlib import Path
 
 # Keep XLA's CPU thread pool small on CI-sized machines (2 cores) unless the caller says otherwise.
-USER_XLA_FLAGS = os.environ.get("XLA_FLAGS")
 DEFAULT_FLAGS = "--xla_cpu_multi_thread_eigen=false"
 FAST_COMPILE_FLAGS = DEFAULT_FLAGS + " --xla_cpu_use_fusion_emitters=false"
 UNDER_DEFAULTS = "JAXUAV_TEST_UNDER_XLA_DEFAULTS"  # set in the fresh interpreter of such a test
-if USER_XLA_FLAGS is None:
+# The flags the suite was started with ("": none), kept for the test workers and the fresh
+# interpreters, which inherit this process's XLA_FLAGS.
+os.environ.setdefault("JAXUAV_TEST_CALLER_XLA_FLAGS", os.environ.get("XLA_FLAGS", ""))
+USER_XLA_FLAGS = os.environ["JAXUAV_TEST_CALLER_XLA_FLAGS"]
+if not USER_XLA_FLAGS:
     os.environ["XLA_FLAGS"] = DEFAULT_FLAGS if os.environ.get(UNDER_DEFAULTS) \
         else FAST_COMPILE_FLAGS
 # For subprocesses whose tiny programs cost far more to compile than to run and whose results

@@ -1,6 +1,7 @@
 """The package's shape: public names, one version, shipped configs, the `jaxuav` command, and
 imports that go one way (the library never loads the host layer)."""
 
+import os
 import subprocess
 import sys
 
@@ -61,3 +62,12 @@ def test_adapters_import_without_their_optional_extra(extra, name):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert f"jaxuav[{extra}]" in out.stdout
 
+
+
+@pytest.mark.xla_defaults
+def test_tests_that_judge_learning_run_under_xla_defaults():
+    """The suite compiles with a faster CPU fusion path; a test judging what a run learns gets
+    a fresh interpreter with the flags the product runs with (conftest.pytest_pyfunc_call)."""
+    from conftest import DEFAULT_FLAGS, USER_XLA_FLAGS
+
+    assert os.environ["XLA_FLAGS"] == (USER_XLA_FLAGS or DEFAULT_FLAGS)
