@@ -35,9 +35,8 @@ UNDER_DEFAULTS = "JAXUAV_TEST_UNDER_XLA_DEFAULTS"  # set in the fresh interprete
 # interpreters, which inherit this process's XLA_FLAGS.
 os.environ.setdefault("JAXUAV_TEST_CALLER_XLA_FLAGS", os.environ.get("XLA_FLAGS", ""))
 USER_XLA_FLAGS = os.environ["JAXUAV_TEST_CALLER_XLA_FLAGS"]
-if not USER_XLA_FLAGS:
-    os.environ["XLA_FLAGS"] = DEFAULT_FLAGS if os.environ.get(UNDER_DEFAULTS) \
-        else FAST_COMPILE_FLAGS
+# A process started with flags of its own (a worker, a harness, an xla_defaults test) keeps them.
+os.environ.setdefault("XLA_FLAGS", FAST_COMPILE_FLAGS)
 # For subprocesses whose tiny programs cost far more to compile than to run and whose results
 # are only compared among themselves (the quick experiments, the forced-device runs): no
 # backend optimisation, no expensive LLVM passes, XLA's older CPU fusion path. The smoke
