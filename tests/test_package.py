@@ -63,7 +63,6 @@ def test_adapters_import_without_their_optional_extra(extra, name):
     assert f"jaxuav[{extra}]" in out.stdout
 
 
-
 @pytest.mark.xla_defaults
 def test_tests_that_judge_learning_run_under_xla_defaults():
     """The suite compiles with a faster CPU fusion path; a test judging what a run learns gets
