@@ -123,13 +123,17 @@ def cli(capsys):
     return call
 
 
-LONGEST_FIRST = ("test_experiments.py",)  # minutes of work on one worker: start it first
+# Files by their measured time on one worker, longest first (test_experiments.py: minutes).
+LONGEST_FIRST = ("test_experiments.py", "test_resume.py", "test_train.py",
+                 "test_crash_consistency.py", "test_weights.py", "test_evaluate.py",
+                 "test_env.py", "test_devices.py", "test_learning.py", "test_distributed.py")
 
 
 def pytest_collection_modifyitems(config, items):
-    """The longest test file first, so one worker runs it while the other takes the rest
-    (each file goes to one worker: --dist loadfile)."""
-    items.sort(key=lambda item: item.path.name not in LONGEST_FIRST)
+    """The longest test files first (each file goes to one worker: --dist loadfile), so the
+    workers finish together rather than one waiting while the other runs a long file last."""
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
 
 
 def pytest_pyfunc_call(pyfuncitem):
