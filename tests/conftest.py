@@ -5,13 +5,15 @@ subprocess a test starts, which inherits the environment) uses one persistent XL
 cache for the session, so the same smoke-sized trainer is compiled once, not once per process.
 The cache returns the very executable that was compiled, so results are unchanged.
 
-Tests compile with XLA's older CPU fusion path (`FAST_COMPILE_FLAGS`): the same programs
-compile in about a third less time and run as fast, and their results differ from XLA's defaults
-by float rounding only (1.8e-7 at most over a 300-step rollout of 16 envs). Training amplifies
-rounding, though: after 10 updates parameters differ by 1e-2, and a short weight-conditioned run
-learned its weights less well under it (benchmarks/RESULTS.md). So a test that judges what a run
-learns is marked `xla_defaults` and runs in a fresh interpreter under XLA's defaults, the flags
-the product runs with.
+Tests compile for compile time (`TEST_FLAGS`): XLA's backend optimisation and its expensive
+LLVM passes off, and its older CPU fusion path. Nearly every test's programs are tiny and run
+for well under a second, so compiling is what they cost: a test file's wall time halves
+(benchmarks/RESULTS.md). Their results differ from XLA's defaults by float rounding only, and
+every comparison a test makes is between runs compiled alike. Training amplifies rounding,
+though (after 10 updates parameters differ by 1e-2), and a short weight-conditioned run learned
+its weights less well under other flags. So a test that judges what a run learns is marked
+`xla_defaults` and runs in a fresh interpreter under XLA's defaults, the flags the product runs
+with.
 
 The environment tests jit-compile each distinct function once per module (module-scoped
 fixtures); hypothesis examples then reuse those compiled functions, so per-example deadlines are
@@ -29,21 +31,16 @@ from pathlib import Path
 
 # Keep XLA's CPU thread pool small on CI-sized machines (2 cores) unless the caller says otherwise.
 DEFAULT_FLAGS = "--xla_cpu_multi_thread_eigen=false"
-FAST_COMPILE_FLAGS = DEFAULT_FLAGS + " --xla_cpu_use_fusion_emitters=false"
+TEST_FLAGS = (DEFAULT_FLAGS + " --xla_backend_optimization_level=0"
+              " --xla_llvm_disable_expensive_passes=true --xla_cpu_use_fusion_emitters=false")
 UNDER_DEFAULTS = "JAXUAV_TEST_UNDER_XLA_DEFAULTS"  # set in the fresh interpreter of such a test
 # The flags the suite was started with ("": none), kept for the test workers and the fresh
 # interpreters, which inherit this process's XLA_FLAGS.
 os.environ.setdefault("JAXUAV_TEST_CALLER_XLA_FLAGS", os.environ.get("XLA_FLAGS", ""))
 USER_XLA_FLAGS = os.environ["JAXUAV_TEST_CALLER_XLA_FLAGS"]
-# A process started with flags of its own (a worker, a harness, an xla_defaults test) keeps them.
-os.environ.setdefault("XLA_FLAGS", FAST_COMPILE_FLAGS)
-# For subprocesses whose tiny programs cost far more to compile than to run and whose results
-# are only compared among themselves (the quick experiments, the forced-device runs): no
-# backend optimisation, no expensive LLVM passes, XLA's older CPU fusion path. The smoke
-# trainer's chunk then compiles in 2.4 s instead of 7.3 s.
-COMPILE_BOUND_FLAGS = ("--xla_backend_optimization_level=0 "
-                       "--xla_llvm_disable_expensive_passes=true "
-                       "--xla_cpu_use_fusion_emitters=false")
+# A process started with flags of its own (a worker, a harness, an xla_defaults test) keeps
+# them; every subprocess a test starts inherits them.
+os.environ.setdefault("XLA_FLAGS", TEST_FLAGS)
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", tempfile.mkdtemp(prefix="jaxuav-tests-xla-"))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")

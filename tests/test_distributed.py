@@ -8,7 +8,6 @@ flag, with another; a process that finds no coordinator says so within its timeo
 """
 
 import json
-import os
 import socket
 import subprocess
 import sys
@@ -16,17 +15,15 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import COMPILE_BOUND_FLAGS, CONFIGS, final_arrays, metric_rows
+from conftest import CONFIGS, final_arrays, metric_rows
 
 OVERRIDES = ["total_timesteps=1024", "updates_per_chunk=2", "checkpoint_every=2"]  # 4 updates
 TRAIN = [sys.executable, "-m", "jaxuav.train", "--no-progress"]
 SMOKE = ["--config", str(CONFIGS / "smoke.toml")]
-# Every process of this file, the one-process reference included, compiles alike.
-ENV = {**os.environ, "XLA_FLAGS": os.environ.get("XLA_FLAGS", "") + " " + COMPILE_BOUND_FLAGS}
 
 
 def train(*args: str, timeout: int = 600) -> subprocess.CompletedProcess:
-    return subprocess.run([*TRAIN, *args], capture_output=True, text=True, env=ENV,
+    return subprocess.run([*TRAIN, *args], capture_output=True, text=True,
                           timeout=timeout)
 
 
@@ -42,7 +39,7 @@ def both(*args: str) -> list[subprocess.CompletedProcess]:
     procs = [subprocess.Popen([*TRAIN, *args, "--distributed", "--coordinator", address,
                                "--num-processes", "2", "--process-id", str(i),
                                "--coordinator-timeout", "60"],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
              for i in range(2)]
     out = []
     for p in procs:

@@ -4,13 +4,11 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import subprocess
 import sys
 
 import pytest
 
-from conftest import COMPILE_BOUND_FLAGS
 from jaxuav import config as jconfig
 from jaxuav.experiments import EXPERIMENTS
 from jaxuav.experiments.__main__ import main
@@ -26,13 +24,10 @@ FIGURES = {"ctde-vs-independent": "ctde-vs-independent.png",
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory):
     """Every experiment at --quick size, into one results folder (cells are shared), as a
-    user runs it. Its tiny programs cost more to compile than to run: compiled with
-    COMPILE_BOUND_FLAGS."""
+    user runs it (compiled with the suite's flags, which it inherits)."""
     out = tmp_path_factory.mktemp("experiments")
-    env = {**os.environ,
-           "XLA_FLAGS": os.environ.get("XLA_FLAGS", "") + " " + COMPILE_BOUND_FLAGS}
     done = subprocess.run([sys.executable, "-m", "jaxuav.experiments", "all", "--quick",
-                           "--out", str(out)], env=env, capture_output=True, text=True)
+                           "--out", str(out)], capture_output=True, text=True)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     return out
 
@@ -76,6 +71,9 @@ def test_quick_tables_hold_every_promised_row(quick):
         assert best in ("actor", "critic", "both")
         assert set(rnn["tables"][sensing]) == {"no RNN", "LSTM in actor", "LSTM in critic",
                                                "LSTM in both", f"GRU in {best}"}
+        speed = rnn["convergence"][sensing]  # how fast each placement learns
+        assert set(speed) == {"none", "actor", "critic", "both", f"gru-{best}"}
+        assert speed["none"]["minus_none"] is None and speed["both"]["minus_none"]["ci95"]
     stage = json.loads((quick / "test-stage" / "results.json").read_text())
     for scene, rows in stage["scenes"].items():
         assert {"reference controller", "particle swarm (PSO)", "random"} <= set(rows), scene
@@ -113,12 +111,10 @@ def test_a_ray_dispatched_grid_gives_the_local_runners_tables(quick, tmp_path, c
     """One seed of the quick ctde grid as Ray tasks on a local Ray instance (this machine's
     cores: two workers here), against the local runner's cells of that seed."""
     pytest.importorskip("ray")
-    env = {**os.environ,
-           "XLA_FLAGS": os.environ.get("XLA_FLAGS", "") + " " + COMPILE_BOUND_FLAGS}
     on_ray = tmp_path / "ray"
     done = subprocess.run([sys.executable, "-m", "jaxuav.experiments", "ctde-vs-independent",
                            "--quick", "--seeds", "1", "--out", str(on_ray), "--ray", "local"],
-                          env=env, capture_output=True, text=True, timeout=900)
+                          capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     assert "[6/6]" in done.stdout
     assert main(["ctde-vs-independent", "--quick", "--seeds", "1", "--out", str(quick),

@@ -65,7 +65,7 @@ def test_adapters_import_without_their_optional_extra(extra, name):
 
 @pytest.mark.xla_defaults
 def test_tests_that_judge_learning_run_under_xla_defaults():
-    """The suite compiles with a faster CPU fusion path; a test judging what a run learns gets
+    """The suite compiles for compile time; a test judging what a run learns gets
     a fresh interpreter with the flags the product runs with (conftest.pytest_pyfunc_call)."""
     from conftest import DEFAULT_FLAGS, USER_XLA_FLAGS
 

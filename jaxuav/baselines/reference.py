@@ -286,10 +286,11 @@ def reference_action(obs: jax.Array, params: EnvParams, num_neighbours: int = 3,
     # 5. Velocity loop.
     v_des = jnp.concatenate([v_h, v_z[..., None]], -1)
     command = (v_des - o.vel) * c.velocity_gain / (params.max_accel * params.dt)
-    # Saturate the horizontal command as a vector, keeping its direction.
+    # Saturate the horizontal command as a vector, keeping its direction. The clip only
+    # catches rounding: a compiler may divide as x * (1 / m), which can exceed 1 by an ulp.
     horizontal = command[..., :2] / jnp.maximum(1.0, jnp.max(jnp.abs(command[..., :2]), -1,
                                                              keepdims=True))
-    return jnp.concatenate([horizontal, jnp.clip(command[..., 2:], -1.0, 1.0)], -1)
+    return jnp.clip(jnp.concatenate([horizontal, command[..., 2:]], -1), -1.0, 1.0)
 
 
 @functools.lru_cache(maxsize=None)

@@ -87,6 +87,18 @@ class RNNPlacement(Experiment):
                    for k, d in answers.items()]
             md.append(f"\nbest LSTM placement by mean return: {best or 'pending (cells missing)'}"
                       "\n")
+            speed = self.convergence(groups, records, sensing)
+            md += ["How fast each placement learns: the training return averaged over every "
+                   "update (the area under the learning curve per env step; higher is "
+                   "faster), 95% over seeds, and its difference to no RNN (Welch 95%).\n",
+                   "| RNN placement | mean training return | minus no RNN | verdict |",
+                   "|---|---|---|---|"]
+            md += [f"| {_label(p)} | {rp.fmt(v['mean'], '+.3f')} | "
+                   f"{rp.fmt(v['minus_none'], '+.3f')} | "
+                   f"{rp.verdict(v['minus_none'], 'faster', 'slower') if p != 'none' else ''} |"
+                   for p, v in speed.items()]
+            md.append("")
+            data.setdefault("convergence", {})[sensing] = speed
             data["tables"][sensing] = rows
             data["seeds"] = {**data.get("seeds", {}), sensing: seeds}
             data["answers"][sensing] = answers
@@ -115,6 +127,17 @@ class RNNPlacement(Experiment):
                        "Recurrent layers: where they go (training curves)")
         data["figures"] = ["rnn-placement.png"]
         return "\n".join(md), data
+
+
+    @staticmethod
+    def convergence(groups: dict, records: dict, sensing: str) -> dict[str, dict]:
+        """{placement: {"mean": mean_ci over seeds of the training return averaged over
+        every update, "minus_none": Welch difference to no RNN}} of one sensing."""
+        auc = {p: [float(np.mean(r["curve"]["return"])) for r in results_of(records, c)]
+               for (s, p), c in groups.items() if s == sensing}
+        return {p: {"mean": rp.over_seeds(v),
+                    "minus_none": None if p == "none" else rp.welch(v, auc.get("none", []))}
+                for p, v in auc.items() if v}
 
 
 def _label(placement: str) -> str:
