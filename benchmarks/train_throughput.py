@@ -4,7 +4,9 @@ One factor at a time around the default run (1 seed, 16 envs, rnn=both, 4 UAVs):
 (1, 4, 8, 16; a host loop over one compiled single-seed program, lax.map inside one program,
 and vmap), envs (16, 64, 256), recurrent training sequences (10-step chunks, whole
 rollouts), rnn (both, none), UAVs (2, 4, 8), the safety filter in training (shield=train) and
-weight conditioning (weights=conditioned, with its vector critic).
+weight conditioning (weights=conditioned, with its vector critic), and JaxMARL MAPPO-RNN's
+default sizes (`JAXMARL_SIZES`: 3 UAVs, 128-step rollouts, GRU of 128, 4 x 4 minibatches) with
+whole-rollout BPTT as JaxMARL trains (chunk 0) and with 16-step chunks.
 Each case compiles a chunk of updates, runs it once to warm up, then times it (best of
 --repeats). FLOPs are counted from the layer sizes (`network_flops`: the matmuls of the rollout's
 forward passes and of every epoch's forward and backward passes, backward = 2 x forward; XLA's
@@ -32,6 +34,11 @@ BASE = {"num_seeds": 1, "num_envs": 16, "rnn": "both", "env.num_uavs": 4,
         "shield": "off", "weights": "fixed"}
 
 
+# JaxMARL's baselines/MAPPO/mappo_rnn_mpe.py defaults (num_envs 16 is BASE's), on 3 UAVs.
+JAXMARL_SIZES = {"num_steps": 128, "update_epochs": 4, "num_minibatches": 4, "fc_size": 128,
+                 "rnn_size": 128, "cell": "gru", "env.num_uavs": 3}
+
+
 def cases(quick: bool) -> list[dict]:
     out = [dict(BASE)]
     seeds = [8] if quick else [4, 8, 16]
@@ -41,6 +48,7 @@ def cases(quick: bool) -> list[dict]:
     out += [dict(BASE, chunk_length=0), dict(BASE, rnn="none")]
     out += [dict(BASE, **{"env.num_uavs": n}) for n in ([8] if quick else [2, 8])]
     out += [dict(BASE, shield="train"), dict(BASE, weights="conditioned")]
+    out += [dict(BASE, **JAXMARL_SIZES, chunk_length=c) for c in (0, 16)]
     return out
 
 
@@ -117,7 +125,8 @@ def main() -> None:
               f"{r['env_steps_per_s_per_seed']:>9,.0f} {r['gflops_per_s']:>8.1f} "
               f"{r['gflops_per_s'] / args.peak_gflops:>7.0%}  "
               f"{'shield=train ' if r['shield'] == 'train' else ''}"
-              f"{'weights=conditioned' if r['weights'] == 'conditioned' else ''}", flush=True)
+              f"{'weights=conditioned' if r['weights'] == 'conditioned' else ''}"
+              f"{'JaxMARL sizes' if r.get('cell') == 'gru' else ''}", flush=True)
     write_results(args.out, {"updates_per_chunk": args.updates, "results": rows})
 
 
