@@ -126,7 +126,7 @@ def main() -> None:
               f"{r['gflops_per_s'] / args.peak_gflops:>7.0%}  "
               f"{'shield=train ' if r['shield'] == 'train' else ''}"
               f"{'weights=conditioned' if r['weights'] == 'conditioned' else ''}"
-              f"{'JaxMARL sizes' if r.get('cell') == 'gru' else ''}", flush=True)
+              f"{'JaxMARL sizes' if JAXMARL_SIZES.items() <= r.items() else ''}", flush=True)
     write_results(args.out, {"updates_per_chunk": args.updates, "results": rows})
 
 

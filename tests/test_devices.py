@@ -11,7 +11,6 @@ from pathlib import Path
 
 import pytest
 
-
 HARNESS = Path(__file__).with_name("sharded_runs.py")
 TOLERANCE = {"arrays": 1e-3, "metrics": 1e-4}
 
@@ -19,7 +18,8 @@ TOLERANCE = {"arrays": 1e-3, "metrics": 1e-4}
 @pytest.fixture(scope="module")
 def found(tmp_path_factory):
     out = tmp_path_factory.mktemp("devices")
-    flags = " ".join([os.environ.get("XLA_FLAGS", ""), "--xla_force_host_platform_device_count=4"])
+    flags = " ".join([os.environ.get("XLA_FLAGS", ""),
+                      "--xla_force_host_platform_device_count=4"])
     done = subprocess.run([sys.executable, str(HARNESS), str(out)], capture_output=True,
                           text=True, env={**os.environ, "XLA_FLAGS": flags}, timeout=900)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-3000:]

@@ -128,7 +128,6 @@ class RNNPlacement(Experiment):
         data["figures"] = ["rnn-placement.png"]
         return "\n".join(md), data
 
-
     @staticmethod
     def convergence(groups: dict, records: dict, sensing: str) -> dict[str, dict]:
         """{placement: {"mean": mean_ci over seeds of the training return averaged over
