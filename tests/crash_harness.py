@@ -1,6 +1,11 @@
 """`python -m jaxuav.train` that SIGKILLs itself at a chosen moment, for the crash tests.
 
     python tests/crash_harness.py POINT N DELAY -- <jaxuav.train arguments>
+    python tests/crash_harness.py --serve
+
+`--serve` imports jaxuav once and then forks one such run per request, so a chain of kills does
+not spend most of its time importing (see `serve`). The fork is safe: importing jaxuav starts
+no thread and no XLA backend, so every child begins as a fresh interpreter would.
 
 POINT names what is under way when the process dies, N which occurrence (1 = the first),
 DELAY seconds after it began (a kill from a timer thread, so it lands inside the work):
@@ -19,10 +24,12 @@ The patching lives here, not in the package: production code has no fault hooks.
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import sys
 import threading
+import traceback
 
 
 def die() -> None:
@@ -85,10 +92,45 @@ def install(point: str, n: int, delay: float) -> None:
         raise SystemExit(f"unknown kill point {point!r}")
 
 
-if __name__ == "__main__":
-    point, n, delay, sep, *train_args = sys.argv[1:]
-    assert sep == "--", "usage: crash_harness.py POINT N DELAY -- ARGS"
-    install(point, int(n), float(delay))
+def run(point: str, n: int, delay: float, train_args: list[str]) -> int:
+    install(point, n, delay)
     from jaxuav.train import main
 
-    sys.exit(main(train_args))
+    return main(train_args)
+
+
+def serve() -> None:
+    """One request per stdin line, JSON {point, n, delay, args, stdout, stderr}: fork a child
+    that writes its output to the files named and runs `run`; answer with one stdout line,
+    JSON {"returncode": ...}, negative for a signal as `subprocess` reports it."""
+    import jaxuav.train  # noqa: F401  (what every child shares)
+
+    for line in sys.stdin:
+        req = json.loads(line)
+        pid = os.fork()
+        if pid == 0:  # the child: its own output files, then the run
+            for fd, path in ((1, req["stdout"]), (2, req["stderr"])):
+                os.dup2(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC), fd)
+            code = 1
+            try:
+                code = run(req["point"], req["n"], req["delay"], req["args"])
+            except SystemExit as done:
+                code = done.code if isinstance(done.code, int) else 1
+            except BaseException:
+                traceback.print_exc()
+            finally:
+                sys.stdout.flush()
+                sys.stderr.flush()
+                os._exit(code)
+        _, status = os.waitpid(pid, 0)
+        code = -os.WTERMSIG(status) if os.WIFSIGNALED(status) else os.WEXITSTATUS(status)
+        print(json.dumps({"returncode": code}), flush=True)
+
+
+if __name__ == "__main__":
+    if sys.argv[1:] == ["--serve"]:
+        serve()
+        sys.exit(0)
+    point, n, delay, sep, *train_args = sys.argv[1:]
+    assert sep == "--", "usage: crash_harness.py POINT N DELAY -- ARGS"
+    sys.exit(run(point, int(n), float(delay), train_args))

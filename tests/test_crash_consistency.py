@@ -11,6 +11,7 @@ whose metrics and final state must equal those of an uninterrupted run bit for b
 """
 
 import json
+import select
 import subprocess
 import sys
 from pathlib import Path
@@ -18,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import CONFIGS, final_arrays, metric_rows
+from conftest import CONFIGS, Result, final_arrays, metric_rows
 from jaxuav import runner
 from jaxuav.config import load
 
@@ -46,9 +47,30 @@ CHAIN = [
 ]
 
 
-def harness(point, n, delay, *args):
-    return subprocess.run([sys.executable, str(HARNESS), point, str(n), str(delay), "--",
-                           *args], capture_output=True, text=True, timeout=600)
+class Harness:
+    """`crash_harness.py --serve`: one process that imported jaxuav once and forks a run per
+    call (a fresh interpreter per kill would spend most of its time importing)."""
+
+    def __init__(self, tmp: Path):
+        self.tmp, self.calls = tmp, 0
+        self.proc = subprocess.Popen([sys.executable, str(HARNESS), "--serve"],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+
+    def __call__(self, point: str, n: int, delay: float, *args) -> Result:
+        self.calls += 1
+        out, err = (self.tmp / f"{self.calls}.{s}" for s in ("out", "err"))
+        request = {"point": point, "n": n, "delay": delay, "args": [str(a) for a in args],
+                   "stdout": str(out), "stderr": str(err)}
+        self.proc.stdin.write(json.dumps(request) + "\n")
+        self.proc.stdin.flush()
+        ready, _, _ = select.select([self.proc.stdout], [], [], 600)
+        assert ready, f"the harness run {request} did not end within 600 s"
+        code = json.loads(self.proc.stdout.readline())["returncode"]
+        return Result(code, out.read_text(), err.read_text())
+
+    def close(self) -> None:
+        self.proc.stdin.close()
+        self.proc.wait(timeout=60)
 
 
 def complete_checkpoints(run_dir: Path) -> list[int]:
@@ -91,6 +113,8 @@ def test_sigkill_at_any_moment_loses_at_most_a_chunk_and_resume_is_exact(
     fresh = [*SMOKE, "--out", str(run_dir), *OVERRIDES]
     resume = ["--resume", str(run_dir), "--no-progress"]
     resume_at = None
+    (tmp_path / "logs").mkdir()
+    harness = Harness(tmp_path / "logs")
     for i, (point, n, delay) in enumerate(CHAIN):
         where = f"kill {i + 1} ({point} #{n} +{delay}s)"
         resuming = i >= 2
@@ -106,6 +130,7 @@ def test_sigkill_at_any_moment_loses_at_most_a_chunk_and_resume_is_exact(
             told = subprocess.run([sys.executable, "-m", "jaxuav.train", *resume],
                                   capture_output=True, text=True, timeout=600)
             assert told.returncode == 2 and "nothing to resume yet" in told.stderr, told.stderr
+    harness.close()
     assert (run_dir / "checkpoints" / "16").exists() and not (run_dir / "summary.json").exists()
     last = subprocess.run([sys.executable, "-m", "jaxuav.train", *resume], capture_output=True,
                           text=True, timeout=600)
