@@ -107,6 +107,8 @@ def serve() -> None:
 
     for line in sys.stdin:
         req = json.loads(line)
+        # What makes the fork safe: a thread (or an XLA backend's pool) would not survive it.
+        assert threading.active_count() == 1, "crash_harness --serve: a thread before fork"
         pid = os.fork()
         if pid == 0:  # the child: its own output files, then the run
             for fd, path in ((1, req["stdout"]), (2, req["stderr"])):

@@ -106,15 +106,22 @@ def uninterrupted(tmp_path_factory):
     return run_dir
 
 
+@pytest.fixture
+def harness(tmp_path):
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    serving = Harness(logs)
+    yield serving
+    serving.close()
+
+
 @pytest.mark.slow
 def test_sigkill_at_any_moment_loses_at_most_a_chunk_and_resume_is_exact(
-        tmp_path, uninterrupted):
+        tmp_path, uninterrupted, harness):
     run_dir = tmp_path / "run"
     fresh = [*SMOKE, "--out", str(run_dir), *OVERRIDES]
     resume = ["--resume", str(run_dir), "--no-progress"]
     resume_at = None
-    (tmp_path / "logs").mkdir()
-    harness = Harness(tmp_path / "logs")
     for i, (point, n, delay) in enumerate(CHAIN):
         where = f"kill {i + 1} ({point} #{n} +{delay}s)"
         resuming = i >= 2
@@ -130,7 +137,6 @@ def test_sigkill_at_any_moment_loses_at_most_a_chunk_and_resume_is_exact(
             told = subprocess.run([sys.executable, "-m", "jaxuav.train", *resume],
                                   capture_output=True, text=True, timeout=600)
             assert told.returncode == 2 and "nothing to resume yet" in told.stderr, told.stderr
-    harness.close()
     assert (run_dir / "checkpoints" / "16").exists() and not (run_dir / "summary.json").exists()
     last = subprocess.run([sys.executable, "-m", "jaxuav.train", *resume], capture_output=True,
                           text=True, timeout=600)
