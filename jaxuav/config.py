@@ -160,9 +160,9 @@ class Config:
         """EnvParams with this config's overrides (lists become tuples or arrays)."""
         import jax.numpy as jnp
 
-        values = {}
+        values, defaults = {}, EnvParams()
         for k, v in self.env.params.items():
-            default = getattr(EnvParams(), k)
+            default = getattr(defaults, k)
             values[k] = jnp.asarray(v, jnp.float32) if hasattr(default, "shape") else (
                 tuple(float(x) for x in v) if isinstance(default, tuple) else v)
         return EnvParams(**values)

@@ -287,7 +287,8 @@ def load_policy(run_dir: str | Path, step: int | None = None, seed_index: int = 
         raise PolicyLoadError(f"{run_dir} has no checkpoint yet; train longer or resume it "
                               f"with `python -m jaxuav.train --resume {run_dir}`")
     trainer = Trainer(config)
-    template = jax.eval_shape(jax.vmap(trainer.init), seed_keys(config)).params["actor"]
+    # Shapes only, and of the parameters alone (tracing the whole init would trace the env).
+    template = jax.eval_shape(jax.vmap(trainer.init_params), seed_keys(config))["actor"]
 
     def read_actor(s: int):
         checkpoint.read_meta(mgr, s)

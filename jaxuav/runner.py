@@ -81,7 +81,7 @@ class Chunk:
 
     def _single(self, state: RunnerState, i: int) -> RunnerState:
         """Seed i of a state batched over seeds, on its layout."""
-        single = jax.tree.map(lambda x: x[i], state)
+        single = _take_seed(state, i)
         return single if self.layout is None else self.layout.place(single, env_axis=0)
 
     def __call__(self, state: RunnerState):
@@ -89,7 +89,7 @@ class Chunk:
             return self._checked(self._fn(state))
         seeds = jax.tree.leaves(state)[0].shape[0]
         outs = [self._checked(self._fn(self._single(state, i))) for i in range(seeds)]
-        return jax.tree.map(lambda *xs: jnp.stack(xs), *outs)
+        return _stack_seeds(*outs)
 
     def _checked(self, out):
         if not self.debug:
@@ -100,6 +100,10 @@ class Chunk:
             raise NonFiniteError(message.splitlines()[0])
         return out
 
+
+# One program each (leaf by leaf, eagerly, they were hundreds of dispatches per chunk).
+_take_seed = jax.jit(lambda tree, i: jax.tree.map(lambda x: x[i], tree))
+_stack_seeds = jax.jit(lambda *trees: jax.tree.map(lambda *xs: jnp.stack(xs), *trees))
 
 _COMPILED: OrderedDict[str, Any] = OrderedDict()  # least recently used first
 

@@ -90,6 +90,14 @@ def final_arrays(run_dir: Path, step: int) -> dict[str, np.ndarray]:
     return {k: np.asarray(v) for k, v in arrays.items()}
 
 
+def fresh_state(trainer, seed: int = 0):
+    """trainer.init of one seed, compiled as training compiles it: one program (run eagerly,
+    its hundreds of ops would each be compiled on their own, several seconds a process)."""
+    import jax
+
+    return jax.jit(trainer.init)(jax.random.key(seed))
+
+
 def train_in_one_program(config, seed: int = 0):
     """(final RunnerState, metrics stacked over updates) of one seed, trained in one call."""
     import jax
@@ -97,7 +105,7 @@ def train_in_one_program(config, seed: int = 0):
     from jaxuav.mappo.trainer import Trainer
 
     trainer = Trainer(config)
-    return jax.jit(trainer.run, static_argnums=1)(trainer.init(jax.random.key(seed)),
+    return jax.jit(trainer.run, static_argnums=1)(fresh_state(trainer, seed),
                                                   config.num_updates)
 
 

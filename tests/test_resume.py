@@ -21,7 +21,6 @@ import pytest
 from conftest import CONFIGS, final_arrays, metric_rows
 from jaxuav import checkpoint, rundir, runner
 from jaxuav.config import load
-from jaxuav.evaluate import evaluate
 from jaxuav.policy import PolicyLoadError, load_policy
 from jaxuav.mappo.trainer import Trainer, seed_keys
 
@@ -129,7 +128,7 @@ def truncate_one_array_file(run_dir, step):
 def test_damaged_latest_checkpoint_is_set_aside_and_the_work_saved_again(
         finished_run, tmp_path, cli):
     """The reported sequence: the latest checkpoint damaged (commit markers intact), resume,
-    then evaluate: the retrained state must be saved and evaluable."""
+    then load it for evaluation: the retrained state must be saved and readable."""
     run_dir = _copy(finished_run, tmp_path)
     rundir.trim_metrics(run_dir / "metrics.jsonl", 16)
     truncate_one_array_file(run_dir, 16)
@@ -142,10 +141,11 @@ def test_damaged_latest_checkpoint_is_set_aside_and_the_work_saved_again(
     assert "at update 12" in proc.stdout and "done" in proc.stdout
     assert saved_steps(run_dir) == [8, 12, 16]  # the set-aside one does not count
     assert metric_rows(run_dir) == metric_rows(finished_run)
+    retrained = final_arrays(run_dir, 16)
     for k, v in final_arrays(finished_run, 16).items():  # retrained exactly, and saved
-        np.testing.assert_array_equal(final_arrays(run_dir, 16)[k], v, err_msg=k)
-    metrics = evaluate(run_dir, episodes=16, pictures=False)
-    assert metrics.checkpoint == 16
+        np.testing.assert_array_equal(retrained[k], v, err_msg=k)
+    # What evaluation loads (its rollouts read no checkpoint): the retrained one.
+    assert load_policy(run_dir)[2] == 16
 
 
 def test_evaluation_falls_back_past_a_damaged_checkpoint_and_names_it(
@@ -263,9 +263,10 @@ def test_non_finite_values_stop_the_run_and_keep_the_last_good_checkpoint(
 
 def test_debug_checks_name_the_first_non_finite_operation(tmp_path, cli, poison_after):
     poison_after(4)
-    # One epoch of one minibatch: the checked program is the slowest to compile here.
+    # One epoch of one minibatch, no recurrence, no range rays: the checked program is the
+    # slowest to compile here.
     proc = cli("train", *SMOKE, "--out", tmp_path / "run", "debug_checks=true",
-               "update_epochs=1", "num_minibatches=1")
+               "update_epochs=1", "num_minibatches=1", "rnn=none", "env.num_rays=0")
     assert proc.returncode == 3, proc.stderr[-2000:]
     assert "debug check in updates 5-8" in proc.stderr and "nan" in proc.stderr.lower()
     assert "last good checkpoint (update 4)" in proc.stderr

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from conftest import CONFIGS
+from conftest import CONFIGS, fresh_state
 from jaxuav.config import ConfigError, load
 from jaxuav.env import MultiAgentEnv, RendezvousEnv, UAVEnv
 from jaxuav.networks import RecurrentCore, initial_hidden
@@ -32,7 +32,7 @@ def test_ppo_ratio_is_one_on_first_minibatch_across_episode_boundaries(cell, rnn
     config = smoke(f"cell={cell}", f"rnn={rnn}", "env.max_steps=15", "total_timesteps=512",
                    f"chunk_length={chunk}", *extra)
     trainer = Trainer(config)
-    state, metrics = jax.jit(trainer.run, static_argnums=1)(trainer.init(jax.random.key(0)), 2)
+    state, metrics = jax.jit(trainer.run, static_argnums=1)(fresh_state(trainer), 2)
     assert float(metrics["episodes"].min()) >= 4  # boundaries really are inside the rollouts
     np.testing.assert_array_less(np.asarray(metrics["first_ratio_deviation"]), 1e-5)
     # ...and training then moves the policy (so the check above is not vacuous).
@@ -58,7 +58,7 @@ def test_hidden_state_after_reset_equals_initial(cell):
 def _value_change(config, perturb_uav):
     """|change| of every UAV's critic value when UAV `perturb_uav`'s observation changes."""
     trainer = Trainer(config)
-    state = trainer.init(jax.random.key(0))
+    state = fresh_state(trainer)
     agent, carry = trainer.agent, state.env
     env_state = jax.tree.map(lambda x: x[0], carry.env_state)
     obs = carry.obs[0]
@@ -101,7 +101,7 @@ def test_train_compiles_once_for_many_updates():
 
     trainer.update = counted
     run = jax.jit(trainer.run, static_argnums=1)
-    state = trainer.init(jax.random.key(0))
+    state = fresh_state(trainer)
     state, _ = run(state, 3)
     state, _ = run(state, 3)
     assert traces["n"] == 1

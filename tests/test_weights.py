@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from conftest import CONFIGS
+from conftest import CONFIGS, fresh_state
 from jaxuav import runner
 from jaxuav.config import ConfigError, load
 from jaxuav.env import AutoResetWrapper, UAVEnv
@@ -82,7 +82,7 @@ def vector_rollout():
     config = smoke("value_head=vector", "env.max_steps=15", "normalize_advantages=false",
                    "env.reward_weights=[1.0, 0.5, 2.0]")
     trainer = Trainer(config)
-    state = trainer.init(jax.random.key(0))
+    state = fresh_state(trainer)
     _, tr, last = jax.jit(lambda s: rollout(trainer.agent, trainer.env, s.params,
                                             trainer.env_params, s.env, s.key,
                                             config.num_steps))(state)
@@ -119,7 +119,7 @@ def test_fixed_weights_vector_critic_equals_scalar_critic_on_the_actor(vector_ro
     scalar_config = dataclasses.replace(config, value_head="scalar")
     scalar_trainer = Trainer(scalar_config)
     scalar_params = {"actor": state.params["actor"],
-                     "critic": scalar_trainer.init(jax.random.key(0)).params["critic"]}
+                     "critic": fresh_state(scalar_trainer).params["critic"]}
     w = jnp.array([1.0, 0.5, 2.0])
     vector = make_batch(tr, last, config, trainer.advantage_weights(tr))
     scalar_tr = tr._replace(value=tr.value @ w, final_value=tr.final_value @ w)
@@ -161,7 +161,7 @@ def test_conditioned_run_records_and_resumes_exactly(conditioned_run, tmp_path, 
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
     policy = Policy.load(conditioned_run)
     assert policy.config.weights == "conditioned" and policy.config.vector_critic
-    params = Trainer(policy.config).init(jax.random.key(0)).params
+    params = fresh_state(Trainer(policy.config)).params
     heads = [x.shape for x in jax.tree.leaves(params["critic"]) if x.ndim == 1]
     assert (3,) in heads  # the critic has one value per reward component
     first_kernel = policy.params["params"]["Torso_0"]["Dense_0"]["kernel"]

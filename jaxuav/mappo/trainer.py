@@ -85,10 +85,14 @@ class Trainer:
         self.optimizer = make_optimizer(config)
         self.critic_size = env.global_state_size if self.agent.centralised else env.obs_size
 
+    def init_params(self, key: jax.Array) -> dict:
+        """Fresh {"actor", "critic"} parameters for this config's env."""
+        return self.agent.init_params(key, self.raw_env.obs_size, self.critic_size)
+
     def init(self, key: jax.Array) -> RunnerState:
         c = self.config
         k_params, k_env, key = jax.random.split(key, 3)
-        params = self.agent.init_params(k_params, self.raw_env.obs_size, self.critic_size)
+        params = self.init_params(k_params)
         obs, env_state = jax.vmap(self.env.reset, (0, None))(
             jax.random.split(k_env, c.num_envs), self.env_params)
         gs = jax.vmap(self.env.global_state, (0, None))(env_state, self.env_params)
