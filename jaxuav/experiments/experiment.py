@@ -21,8 +21,9 @@ FULL = {"base": None, "steps": 1_000_000, "episodes": 1000, "seeds": None,
 QUICK = {"base": "smoke", "steps": 2048, "episodes": 16, "seeds": 2, "counts": (2, 4)}
 # Checkpoint every 25 updates (one chunk): a killed cell loses at most one chunk.
 COMMON = ["checkpoint_every=25", "updates_per_chunk=25"]
-# Quick: a constant lr, so a cell trained for twice the steps (the check) is the same program.
-QUICK_COMMON = ["checkpoint_every=4", "updates_per_chunk=4", "anneal_lr=false"]
+# Quick: a cell's 8 updates in one chunk and one checkpoint; a constant lr, so a cell trained
+# for twice the steps (the check) is the same program.
+QUICK_COMMON = ["checkpoint_every=8", "updates_per_chunk=8", "anneal_lr=false"]
 
 
 @dataclass
