@@ -1,5 +1,7 @@
 """Trainer correctness: PPO ratio, recurrent resets, critic inputs, compile-once, determinism."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -53,6 +55,37 @@ def test_hidden_state_after_reset_equals_initial(cell):
     np.testing.assert_allclose(np.asarray(out[k:, 1]), np.asarray(fresh[:, 1]), atol=1e-6)
     # Sequences without a reset keep their memory of h0.
     assert not np.allclose(np.asarray(out[k:, 0]), np.asarray(fresh[:, 0]), atol=1e-4)
+
+
+@pytest.mark.parametrize("cell", ["lstm", "gru"])
+def test_recurrent_backward_pass_equals_autodiff(cell):
+    """The hand-written backward pass of the sequence loop gives autodiff's gradients, for
+    every input, across episode resets and from a non-zero hidden state."""
+    from jaxuav.networks.recurrent import GATES, _scan_forward, scan_cells
+
+    T, B, H = 9, 4, 6
+    keys = jax.random.split(jax.random.key(3), 5)
+    w_h = jax.random.normal(keys[0], (H, GATES[cell] * H)) * 0.5
+    x_proj = jax.random.normal(keys[1], (T, B, GATES[cell] * H))
+    resets = jnp.zeros((T, B), bool).at[4, 1].set(True).at[0, 2].set(True)
+    hidden = tuple(jax.random.normal(k, (B, H)) for k in keys[2:2 + len(
+        initial_hidden(cell, B, H))])
+    weights = jax.random.normal(keys[4], (T, B, H))
+
+    def loss(run, w_h, x_proj, hidden):
+        outputs, final = run(w_h, x_proj, hidden)
+        return jnp.sum(weights * outputs) + sum(jnp.sum(f ** 2) for f in final)
+
+    custom = lambda w, x, h: scan_cells(cell, w, x, resets, h)  # noqa: E731
+    reference = lambda w, x, h: _scan_forward(cell, w, x, resets, h)[0]  # noqa: E731
+    args = (w_h, x_proj, hidden)
+    got = jax.grad(functools.partial(loss, custom), argnums=(0, 1, 2))(*args)
+    want = jax.grad(functools.partial(loss, reference), argnums=(0, 1, 2))(*args)
+    for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+        np.testing.assert_allclose(np.asarray(g), np.asarray(w), rtol=1e-5, atol=1e-5)
+    # The reset really cuts the gradient: nothing reaches sequence 2's initial state.
+    np.testing.assert_array_equal(np.asarray(got[2][0][2]), 0.0)
+    assert np.abs(np.asarray(got[2][0][0])).max() > 1e-3
 
 
 def _value_change(config, perturb_uav):
