@@ -1379,11 +1379,14 @@ def test_wrapper_matches_raw_env_and_restarts_stats(J, params):
             raw_min_sep.append(info["min_separation"])
             np.testing.assert_array_equal(np.asarray(wr), r)
             np.testing.assert_array_equal(np.asarray(wd), np.asarray(d))
-            np.testing.assert_array_equal(winfo["final_obs"], np.asarray(obs))
+            # The observation to float32 rounding: the wrapper's program and the raw step's
+            # are compiled apart, and XLA may fuse a multiply-add into one FMA in one only.
+            np.testing.assert_allclose(winfo["final_obs"], np.asarray(obs), rtol=1e-6,
+                                       atol=1e-7)
             ended = bool(info["terminated"] | info["truncated"])
             assert bool(winfo["episode_done"]) == ended
             if not ended:
-                np.testing.assert_array_equal(wobs, np.asarray(obs))
+                np.testing.assert_allclose(wobs, np.asarray(obs), rtol=1e-6, atol=1e-7)
                 assert_trees_close(np_tree(ws.env_state), np_tree(s), what="env_state")
                 continue
             ended_at = t
@@ -1403,7 +1406,7 @@ def test_wrapper_matches_raw_env_and_restarts_stats(J, params):
         else:
             after.append(float(wr[0]))
             assert not winfo["episode_done"]
-            np.testing.assert_array_equal(winfo["final_obs"], wobs)
+            np.testing.assert_allclose(winfo["final_obs"], wobs, rtol=1e-6, atol=1e-7)
             np.testing.assert_allclose(winfo["episode"]["return"], np.sum(after), rtol=1e-5,
                                        atol=1e-6)
             assert winfo["episode"]["length"] == len(after) == int(ws.env_state.t)

@@ -31,9 +31,27 @@ def sanitise_action(action: jax.Array) -> Sanitised:
     )
 
 
+def dot(a: jax.Array, b: jax.Array) -> jax.Array:
+    """(...): sum of a * b over the last axis (a few coordinates), written as explicit adds.
+
+    XLA:CPU hands a float reduction to its YNNPACK library, which is slow over an axis of 2 or
+    3: at 4,096 envs x 4 UAVs such reductions took about a third of the env's step, and the
+    step ran 1.6M UAV-steps/s with them against 1.9M with fused adds.
+    """
+    out = a[..., 0] * b[..., 0]
+    for k in range(1, a.shape[-1]):
+        out = out + a[..., k] * b[..., k]
+    return out
+
+
+def norm(v: jax.Array, eps: float = 0.0) -> jax.Array:
+    """(...): Euclidean norm over the last axis, sqrt(|v|^2 + eps)."""
+    return jnp.sqrt(dot(v, v) + eps)
+
+
 def limit_speed(vel: jax.Array, params: EnvParams) -> jax.Array:
     """Clip horizontal speed (norm of vx, vy) and vertical speed |vz| to their limits."""
-    h_speed = jnp.sqrt(jnp.sum(vel[:, :2] ** 2, axis=-1, keepdims=True) + 1e-12)
+    h_speed = norm(vel[:, :2], 1e-12)[:, None]
     scale = jnp.minimum(1.0, params.max_speed_h / h_speed)
     vz = jnp.clip(vel[:, 2:], -params.max_speed_v, params.max_speed_v)
     return jnp.concatenate([vel[:, :2] * scale, vz], axis=-1)
@@ -71,6 +89,5 @@ def integrate(pos: jax.Array, vel: jax.Array, accel: jax.Array, params: EnvParam
 def closest_approach(p0: jax.Array, p1: jax.Array) -> jax.Array:
     """Distance from the origin to the segment p0 -> p1 (..., 3); the minimum over a step."""
     d = p1 - p0
-    s = jnp.clip(-jnp.sum(p0 * d, -1) / (jnp.sum(d * d, -1) + 1e-9), 0.0, 1.0)
-    closest = p0 + s[..., None] * d
-    return jnp.sqrt(jnp.sum(closest * closest, -1) + 1e-12)
+    s = jnp.clip(-dot(p0, d) / (dot(d, d) + 1e-9), 0.0, 1.0)
+    return norm(p0 + s[..., None] * d, 1e-12)

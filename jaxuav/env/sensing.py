@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
 from jaxuav.env import coverage
+from jaxuav.env.dynamics import dot, norm
 from jaxuav.env.obs_layout import NeighbourSlot, ObsBlocks, ObsLayout, ObstacleSlot
 from jaxuav.env.types import EnvParams, EnvState
 
@@ -30,7 +33,7 @@ def range_rays(state: EnvState, params: EnvParams, num_rays: int) -> jax.Array:
     # Ray p + s u meets the circle |p + s u - c| = r at s = -b -+ sqrt(b^2 - c2). (Broadcast
     # products, not an einsum: a contraction over 2 became a slow dot on CPU, 3x the time.)
     b = rel[..., 0:1] * cos + rel[..., 1:2] * sin  # (N, M, R)
-    c2 = (jnp.sum(rel * rel, -1) - radius * radius)[..., None]  # < 0: inside the footprint
+    c2 = (dot(rel, rel) - radius * radius)[..., None]  # < 0: inside the footprint
     disc = b * b - c2
     entry = -b - jnp.sqrt(jnp.maximum(disc, 0.0))
     hit = tall[..., None] & (disc >= 0.0) & (entry >= 0.0)
@@ -39,8 +42,11 @@ def range_rays(state: EnvState, params: EnvParams, num_rays: int) -> jax.Array:
     heading = jnp.stack([cos, sin], -1)  # (R, 2)
     safe = jnp.where(jnp.abs(heading) > 1e-6, heading, 1e-6)
     wall = jnp.where(heading[None] > 0, params.arena_size - xy[:, None, :], -xy[:, None, :])
-    wall = jnp.min(jnp.where(jnp.abs(heading[None]) > 1e-6, wall / safe[None], jnp.inf), -1)
-    free = jnp.minimum(jnp.min(obstacle, axis=1, initial=jnp.inf), wall)  # (N, R)
+    wall = jnp.where(jnp.abs(heading[None]) > 1e-6, wall / safe[None], jnp.inf)
+    wall = jnp.minimum(wall[..., 0], wall[..., 1])
+    # The nearest obstacle as a chain of elementwise minima, not a reduction (see dynamics.dot).
+    free = functools.reduce(jnp.minimum, [obstacle[:, m] for m in range(obstacle.shape[1])],
+                            wall)  # (N, R)
     return jnp.clip(free / params.sensing_radius, 0.0, 1.0)
 
 
@@ -82,11 +88,11 @@ def observe(state: EnvState, params: EnvParams, layout: ObsLayout) -> jax.Array:
     flying = state.flying
 
     to_target = state.target - state.pos
-    target_dist = jnp.sqrt(jnp.sum(to_target * to_target, -1, keepdims=True) + 1e-9)
+    target_dist = norm(to_target, 1e-9)[:, None]
 
     # Other UAVs: only flying ones within the sensing radius, nearest first.
     rel = state.pos[None, :, :] - state.pos[:, None, :]  # (N, N, 3): j relative to i
-    dist = jnp.sqrt(jnp.sum(rel * rel, -1) + 1e-9)
+    dist = norm(rel, 1e-9)
     visible = flying[None, :] & ~jnp.eye(n, dtype=bool) & (dist < params.sensing_radius)
     idx, mask = _nearest(dist, visible, layout.num_neighbours)
     neighbours = ObsLayout.encode_slots(NeighbourSlot(
@@ -97,7 +103,7 @@ def observe(state: EnvState, params: EnvParams, layout: ObsLayout) -> jax.Array:
 
     # Obstacles: horizontal vector to the nearest point of each cylinder's surface.
     centre = state.obstacles[None, :, :2] - state.pos[:, None, :2]  # (N, M, 2)
-    centre_dist = jnp.sqrt(jnp.sum(centre * centre, -1) + 1e-9)
+    centre_dist = norm(centre, 1e-9)
     radius = jnp.broadcast_to(state.obstacles[None, :, 2], centre_dist.shape)
     surface = centre_dist - radius  # (N, M) m, negative inside
     above = state.obstacles[None, :, 3] - state.pos[:, None, 2]

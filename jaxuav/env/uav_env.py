@@ -254,9 +254,9 @@ class UAVEnv:
         covering = flying & ~crashed_now
         covered, new_cells = coverage.update(state.covered, pos, covering, params)
 
-        d_before = jnp.linalg.norm(state.target - state.pos, axis=-1)
-        d_after = jnp.linalg.norm(state.target - pos, axis=-1)
-        separation = jnp.sqrt(jnp.sum(rel1 * rel1, -1) + 1e-9)
+        d_before = dynamics.norm(state.target - state.pos)
+        d_after = dynamics.norm(state.target - pos)
+        separation = dynamics.norm(rel1, 1e-9)
         events = reward.StepEvents(
             was_flying=flying, arrived=arrived_now, crashed=crashed_now,
             fence=motion.fence & flying, progress=jnp.where(flying, d_before - d_after, 0.0),
@@ -299,7 +299,7 @@ class UAVEnv:
             "coverage": info["coverage"],
             "min_separation": info["min_separation"],
             "fence_contacts": jnp.sum(info["fence"]),
-            "path_length": jnp.linalg.norm(pos - state.pos, axis=-1),
+            "path_length": dynamics.norm(pos - state.pos),
             "arrival_step": jnp.where(arrived_now, new_state.t, -1),
         }
         return obs, new_state, jnp.broadcast_to(team_reward, (n,)), done, info
