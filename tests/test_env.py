@@ -538,7 +538,9 @@ def test_rollout_observations_bounded_and_consistent(rollout, env):
     # first one after a reset).
     np.testing.assert_allclose(obs, rollout["obs_of_state"], atol=1e-6)
     cont = ~rollout["info"]["episode_done"]
-    np.testing.assert_array_equal(final[cont], obs[cont])
+    # Where the episode goes on, final_obs is the returned obs (to float rounding: the two are
+    # computed by different fusions, which may contract multiply-adds differently).
+    np.testing.assert_allclose(final[cont], obs[cont], atol=1e-6)
     for o in (obs, final):
         b = lay.decode(o)
         nb, ob = lay.neighbour_fields(b.neighbours), lay.obstacle_fields(b.obstacles)

@@ -6,6 +6,7 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxuav.env import coverage
 from jaxuav.env.dynamics import dot, norm
@@ -24,8 +25,11 @@ def range_rays(state: EnvState, params: EnvParams, num_rays: int) -> jax.Array:
     """
     if num_rays == 0:
         return jnp.zeros((state.pos.shape[0], 0))
-    angle = 2.0 * jnp.pi * jnp.arange(num_rays) / num_rays
-    cos, sin = jnp.cos(angle), jnp.sin(angle)  # (R,)
+    # The headings as constants of the program (numpy, float32): computed with jnp they were
+    # a loop input, and XLA evaluated cos and sin for every (UAV, obstacle, ray) element of the
+    # fused ray kernel, in scalar code.
+    angle = 2.0 * np.pi * np.arange(num_rays) / num_rays
+    cos, sin = np.cos(angle).astype(np.float32), np.sin(angle).astype(np.float32)  # (R,)
     xy, z = state.pos[:, :2], state.pos[:, 2]
     rel = xy[:, None, :] - state.obstacles[None, :, :2]  # (N, M, 2), UAV relative to the axis
     radius = state.obstacles[None, :, 2] + params.uav_radius
@@ -39,10 +43,11 @@ def range_rays(state: EnvState, params: EnvParams, num_rays: int) -> jax.Array:
     hit = tall[..., None] & (disc >= 0.0) & (entry >= 0.0)
     obstacle = jnp.where(tall[..., None] & (c2 < 0.0), 0.0, jnp.where(hit, entry, jnp.inf))
     # Side walls: the distance along u to x = 0 or S, and to y = 0 or S.
-    heading = jnp.stack([cos, sin], -1)  # (R, 2)
-    safe = jnp.where(jnp.abs(heading) > 1e-6, heading, 1e-6)
+    heading = np.stack([cos, sin], -1)  # (R, 2)
+    along = np.abs(heading) > 1e-6  # the ray moves along this axis
+    safe = np.where(along, heading, np.float32(1.0))
     wall = jnp.where(heading[None] > 0, params.arena_size - xy[:, None, :], -xy[:, None, :])
-    wall = jnp.where(jnp.abs(heading[None]) > 1e-6, wall / safe[None], jnp.inf)
+    wall = jnp.where(along[None], wall / safe[None], jnp.inf)
     wall = jnp.minimum(wall[..., 0], wall[..., 1])
     # The nearest obstacle as a chain of elementwise minima, not a reduction (see dynamics.dot).
     free = functools.reduce(jnp.minimum, [obstacle[:, m] for m in range(obstacle.shape[1])],
