@@ -36,7 +36,7 @@ def dot(a: jax.Array, b: jax.Array) -> jax.Array:
 
     XLA:CPU hands a float reduction to its YNNPACK library, which is slow over an axis of 2 or
     3: at 4,096 envs x 4 UAVs such reductions took about a third of the env's step, and the
-    step ran 1.6M UAV-steps/s with them against 1.9M with fused adds.
+    step ran 1.6M UAV-steps/s with them against 2.0M with fused adds.
     """
     out = a[..., 0] * b[..., 0]
     for k in range(1, a.shape[-1]):

@@ -38,7 +38,8 @@ class AutoResetWrapper:
 
     step returns the new episode's first observation where an episode ended, and in info:
       "final_obs" (N, obs_size): the last observation of the episode that just ended (equal to
-          the returned obs, to float rounding, where none ended); use it to bootstrap values on truncation;
+          the returned obs, to float rounding, where none ended); use it to bootstrap values on
+          truncation;
       "final_global_state" (N, global_state_size): the same for the critic's input;
       "global_state" (N, global_state_size): the critic's input for the returned obs;
       "episode_done" () bool: an episode ended at this step, and "episode" its statistics:

@@ -11,9 +11,10 @@ whole (H, G H) gradient, per step); here the loop only carries the hidden state'
 stacks each step's dz, and W_h's gradient is one matmul over all steps afterwards. The gates'
 derivatives come from the saved activations, so the backward loop evaluates no sigmoid or tanh
 (XLA:CPU emits scalar code for a fusion holding more than one of them). Measured on a 2-core
-CPU, a GRU(128)'s forward and backward over 128 steps x 12 sequences (whole-rollout training
-at JaxMARL's sizes) ran 2.0x faster than autodiff, the default LSTM(64) at 10 steps x 320
-sequences 1.35x; the gradients agree with autodiff's to float rounding (tests/test_train.py).
+CPU (benchmarks/recurrent_core.py), a GRU(128)'s forward and backward over 128 steps x 12
+sequences (whole-rollout training at JaxMARL's sizes) ran 2.2x faster than autodiff, the
+default LSTM(64) at 10 steps x 320 sequences 1.4x; the gradients agree with autodiff's to
+float rounding (tests/test_train.py).
 """
 
 from __future__ import annotations
