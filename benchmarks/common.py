@@ -9,8 +9,23 @@ import platform
 import jax
 
 
+def cpu() -> dict:
+    """The CPU's model name and widest x86 vector extension: compile and run times differ by
+    up to 2x between the AVX-512 and the AVX2-only hosts this project's figures come from."""
+    try:
+        info = open("/proc/cpuinfo").read()
+    except OSError:
+        return {"cpu": platform.processor(), "simd": None}
+    model = next((line.split(":", 1)[1].strip() for line in info.splitlines()
+                  if line.startswith("model name")), platform.processor())
+    flags = set(next((line.split(":", 1)[1].split() for line in info.splitlines()
+                      if line.startswith("flags")), []))
+    simd = next((f for f in ("avx512f", "avx2", "avx") if f in flags), None)
+    return {"cpu": model, "simd": simd}
+
+
 def machine() -> dict:
-    return {"platform": platform.platform(), "processor": platform.processor(),
+    return {"platform": platform.platform(), "processor": platform.processor(), **cpu(),
             "cpu_count": os.cpu_count(), "jax": jax.__version__,
             "device": str(jax.devices()[0])}
 

@@ -11,7 +11,11 @@ not import the host layer (runner, commands).
 
 import importlib
 
+from jaxuav.jax_release import warn_if_known_bad
+
 __version__ = "0.1.0"
+
+warn_if_known_bad()  # a JAX release known to compute wrong numbers: say so before anything runs
 
 _EXPORTS = {  # name: (module, attribute)
     "make": ("jaxuav.registry", "make"),

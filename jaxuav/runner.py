@@ -493,6 +493,7 @@ def _finish(run_dir: Path, config: Config, elapsed: float, compile_s: float,
         "final": {k: float(np.mean([r[k] for r in final])) for k in keys},
         "final_window_updates": last_updates,
         "mean_steps_per_s": float(np.mean([r["steps_per_s"] for r in rows])),
+        "jax": jax.__version__,  # results differ between releases by float rounding, or worse
     }
     rundir.write_json(run_dir / rundir.SUMMARY, summary)
     if learning_curve:

@@ -4,6 +4,7 @@ this process; real subprocesses of it are exercised by the resume and crash test
 import json
 import struct
 
+import jax
 import pytest
 
 from conftest import CONFIGS
@@ -27,6 +28,7 @@ def test_smoke_run_writes_every_artefact(tmp_path, cli):
                   if p.name.isdigit()) == [4, 8]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["updates"] == num_updates
+    assert summary["jax"] == jax.__version__  # results are labelled with the release
     assert "done in" in proc.stdout
 
 

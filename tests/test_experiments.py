@@ -7,6 +7,7 @@ import math
 import subprocess
 import sys
 
+import jax
 import pytest
 
 from jaxuav import config as jconfig
@@ -178,6 +179,7 @@ def test_an_interrupted_training_cell_resumes_from_its_checkpoint(tmp_path, caps
     updates = [r["update"] for r in map(json.loads, (run_dir / "metrics.jsonl").open())]
     assert updates == list(range(1, 9))
     assert len(record["result"]["curve"]["env_steps"]) == 8
+    assert record["jax"] == jax.__version__  # results are labelled with the release
     assert (tmp_path / "cells" / cell.name / "policy.msgpack").exists()
     # A record written before a config key existed is that key at its default, not foreign.
     path = tmp_path / "cells" / cell.name / "cell.json"

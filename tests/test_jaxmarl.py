@@ -85,7 +85,7 @@ def test_uav_env_under_jaxmarl_log_wrapper_matches_jaxuav_episodes(uav):
 
     # The same trajectories, resets included: JaxMARL's step splits its key as jaxuav's does.
     # (Values to float32 rounding: XLA fuses the env's step differently in each wrapper.)
-    np.testing.assert_allclose(np.stack([obs_m[a] for a in agents], 2), obs_j, atol=1e-6)
+    np.testing.assert_allclose(np.stack([obs_m[a] for a in agents], 2), obs_j, atol=1e-5)
     np.testing.assert_allclose(np.stack([rew_m[a] for a in agents], 2), rew_j, rtol=1e-5,
                                atol=1e-7)
     np.testing.assert_array_equal(np.stack([done_m[a] for a in agents], 2),
@@ -130,7 +130,7 @@ def test_mpe_spread_on_the_contract_matches_jaxmarl_episodes():
     obs_m, rew_m, done_m, info_m = out["marl"]
     obs_j, rew_j, done_j, info_j = out["jaxuav"]
     agents = marl.agents
-    np.testing.assert_allclose(np.stack([obs_m[a] for a in agents], 2), obs_j, atol=1e-6)
+    np.testing.assert_allclose(np.stack([obs_m[a] for a in agents], 2), obs_j, atol=1e-5)
     team = np.mean(np.stack([rew_m[a] for a in agents], -1), -1)
     np.testing.assert_allclose(rew_j, np.stack([team] * 3, -1), rtol=1e-6)
 

@@ -34,9 +34,11 @@ def sanitise_action(action: jax.Array) -> Sanitised:
 def dot(a: jax.Array, b: jax.Array) -> jax.Array:
     """(...): sum of a * b over the last axis (a few coordinates), written as explicit adds.
 
-    XLA:CPU hands a float reduction to its YNNPACK library, which is slow over an axis of 2 or
-    3: at 4,096 envs x 4 UAVs such reductions took about a third of the env's step, and the
-    step ran 1.6M UAV-steps/s with them against 2.0M with fused adds.
+    jaxlib 0.10.2's XLA:CPU handed every float reduction to its YNNPACK library, slow over an
+    axis of 2 or 3 (the env's step ran 1.6M UAV-steps/s with such reductions against 2.0M with
+    fused adds at 4,096 envs x 4 UAVs). 0.10.1, the release jaxuav now runs on, has no such
+    offload: there the two spellings are within about 10% of each other, adds ahead at 16 and
+    256 envs (the training sizes), reductions ahead at 4,096 (benchmarks/RESULTS.md).
     """
     out = a[..., 0] * b[..., 0]
     for k in range(1, a.shape[-1]):

@@ -100,7 +100,7 @@ def _experiment(name: str, args: argparse.Namespace, out: Path, store: Store, po
         return 2
     md, data = exp.report(ctx, records)
     data = {"experiment": name, "about": exp.about, "settings": ctx.settings(),
-            "cells": {k: {"wall_s": r["wall_s"], "host": r["host"]}
+            "cells": {k: {"wall_s": r["wall_s"], "host": r["host"], "jax": r.get("jax")}
                       for k, r in records.items()},
             "cpu_s": sum(r["wall_s"] for r in records.values()), **data}
     title = f"# {name}\n\n{exp.about}. {'Quick size. ' if args.quick else ''}"

@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Callable
 
 from jaxuav import rundir
+from jaxuav.jax_release import installed_versions
 
 CELL_FILE = "cell.json"
 
@@ -137,7 +138,8 @@ class Store:
                 result = cell.run(cell.spec, cell_dir)
                 record = {"name": cell.name, "spec": cell.spec, "result": result,
                           "wall_s": time.perf_counter() - t0, "host": socket.gethostname(),
-                          "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+                          "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                          "jax": installed_versions()["jax"]}
                 rundir.write_json(cell_dir / CELL_FILE, record)
             return record
         finally:
