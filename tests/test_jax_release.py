@@ -45,20 +45,23 @@ def test_vmapped_matrix_vector_product_then_sum_is_compiled_right(found):
     assert got["float"] <= 1e-6, got
 
 
-def test_env_step_of_8200_envs_equals_it_in_pieces(found):
-    got = found["env_step"]
+def assert_agree(found: dict, check: str, tolerance: float, what: str) -> None:
+    """The check ran above the breaking size and its two computations agree: integer and
+    boolean entries equal, floats within `tolerance` (relative to max(1, |value|))."""
+    got = found[check]
     assert got["rows"] > 32_768
-    assert got["unequal"] == 0 and got["float"] <= 1e-5, (
-        f"jax {found['jax']}: one step of 8,200 envs differs from the same envs stepped in "
-        f"pieces: {got}")
+    assert got["unequal"] == 0 and got["float"] <= tolerance, (
+        f"jax {found['jax']}: {what}: {got}")
+
+
+def test_env_step_of_8200_envs_equals_it_in_pieces(found):
+    assert_agree(found, "env_step", 1e-5,
+                 "one step of 8,200 envs differs from the same envs stepped in pieces")
 
 
 def test_training_update_of_8200_envs_equals_it_split_over_8_devices(found):
-    got = found["training_update"]
-    assert got["rows"] > 32_768
-    assert got["unequal"] == 0 and got["float"] <= 1e-4, (
-        f"jax {found['jax']}: one update of 8,200 envs differs from the same update with its "
-        f"envs split over 8 devices: {got}")
+    assert_agree(found, "training_update", 1e-4, "one update of 8,200 envs differs from "
+                 "the same update with its envs split over 8 devices")
 
 
 def test_a_known_bad_release_is_named_at_import_with_the_fix():
