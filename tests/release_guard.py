@@ -1,8 +1,9 @@
 """Run by test_jax_release.py: does the installed JAX compile jaxuav-shaped programs right once
-the batch is large? Each check computes the same numbers two ways, one at a batch above the
-size where jax/jaxlib 0.10.2 breaks (32,769 rows of float32, upstream jax issue 39103) and one
-eagerly, in pieces or split over devices below it, and records the largest difference and its seconds. The process
-must see 8 devices (forced host devices on a CPU). Writes OUT/found.json.
+the batch is large? Each check computes the same numbers two ways: one at a batch above the
+size where jax/jaxlib 0.10.2 breaks (32,769 rows of float32, upstream jax issue 39103), one
+eagerly, in pieces or split over devices below it. It records the largest difference and the
+seconds taken. The process must see 8 devices (forced host devices on a CPU). Writes
+OUT/found.json.
 
     XLA_FLAGS=--xla_force_host_platform_device_count=8 python tests/release_guard.py OUT
 """
