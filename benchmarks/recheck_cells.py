@@ -4,7 +4,8 @@ Flies each named training cell's committed final policy on its own evaluation sc
 same episodes and evaluation seed as its record), and with --retrain trains the first named
 cell again from its spec in a temporary folder and evaluates it. Prints the committed and the
 new figures side by side and writes both to JSON. A flown policy should match its record to
-float rounding; a retrained one differs as another seed would (training amplifies rounding).
+float rounding; a retrained one follows a new trajectory (training amplifies rounding), so
+judge it against the spread of the cell's committed seeds.
 
     python benchmarks/recheck_cells.py base-s0 'env.scenario=UAV-reduced-sensing-v0,rnn=none-s3' \
         --retrain --out benchmarks/results/jax-0.10.1/cells_spot_check.json

@@ -37,8 +37,8 @@ def dot(a: jax.Array, b: jax.Array) -> jax.Array:
     jaxlib 0.10.2's XLA:CPU handed every float reduction to its YNNPACK library, slow over an
     axis of 2 or 3 (the env's step ran 1.6M UAV-steps/s with such reductions against 2.0M with
     fused adds at 4,096 envs x 4 UAVs). 0.10.1, the release jaxuav now runs on, has no such
-    offload: there the two spellings are within about 10% of each other, adds ahead at 16 and
-    256 envs (the training sizes), reductions ahead at 4,096 (benchmarks/RESULTS.md).
+    offload: there the two spellings are within about 15% of each other, adds ahead at 256 envs,
+    reductions ahead at 4,096, noise at 16 (the training size; benchmarks/RESULTS.md).
     """
     out = a[..., 0] * b[..., 0]
     for k in range(1, a.shape[-1]):
