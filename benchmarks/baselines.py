@@ -17,7 +17,7 @@ import numpy as np
 
 from jaxuav.baselines import random_policy, reference_policy
 from jaxuav.evaluation import rollout_stats
-from jaxuav.env import UAVEnv
+from jaxuav.envs.uav import UAVEnv
 from common import default_out, write_results  # benchmarks/common.py
 
 POLICIES = {

@@ -15,7 +15,9 @@ import time
 import jax
 import jax.numpy as jnp
 
-from jaxuav.env import AutoResetWrapper, UAVEnv
+from jaxuav.env import AutoResetWrapper
+
+from jaxuav.envs.uav import UAVEnv
 from common import default_out, write_results  # benchmarks/common.py
 
 

@@ -4,7 +4,7 @@ Freshly initialised actor parameters (nothing is trained: the latency does not d
 weights' values) with the default config (`jaxuav.config.load()`). One call acts for one UAV
 (obs (1, obs_size)) or for the whole group (obs (N, obs_size)); each call is timed on its own,
 including `jax.block_until_ready`, after a warm-up, and the median and p99 over the calls are
-reported, without and with the safety filter (`jaxuav.safety`, applied by `Policy.act`
+reported, without and with the safety filter (`jaxuav.envs.uav.safety`, applied by `Policy.act`
 with shielded=True: one more jitted call per decision).
 
     python benchmarks/policy_latency.py [--calls 2000] [--group 4]

@@ -25,7 +25,7 @@ from jaxuav.evaluation.summary import mean_ci, summarise
 from jaxuav.evaluation import rollout_stats
 from jaxuav.policy import Policy
 from jaxuav.registry import make
-from jaxuav.safety import Shielded, shield_rates
+from jaxuav.envs.uav.safety import Shielded, shield_rates
 from common import default_out, write_results  # benchmarks/common.py
 
 SCENES = ("UAV-v0", "UAV-dense-v0", "UAV-windy-v0", "UAV-8-v0")

@@ -6,7 +6,7 @@
     policy = jaxuav.Policy.load("runs/smoke")               # a trained actor, ready to fly
 
 The names below are loaded on first use, so `import jaxuav.env` (or any library module) does
-not import the host layer (runner, commands).
+not import the host layer (`jaxuav.host`, the commands).
 """
 
 import importlib
@@ -20,19 +20,23 @@ warn_if_known_bad()  # a JAX release known to compute wrong numbers: say so befo
 _EXPORTS = {  # name: (module, attribute)
     "make": ("jaxuav.registry", "make"),
     "make_env": ("jaxuav.registry", "make_env"),
+    "register": ("jaxuav.registry", "register"),
+    "EnvSpec": ("jaxuav.registry", "EnvSpec"),
     "make_train": ("jaxuav.mappo.trainer", "make_train"),
-    "run": ("jaxuav.runner", "run"),
+    "make_algorithm": ("jaxuav.algorithms", "make_algorithm"),
+    "run": ("jaxuav.host.session", "run"),
     "evaluate": ("jaxuav.evaluate", "evaluate"),
     "Policy": ("jaxuav.policy", "Policy"),
     "Config": ("jaxuav.config", "Config"),
     "ConfigError": ("jaxuav.config", "ConfigError"),
     "load_config": ("jaxuav.config", "load"),
     "MultiAgentEnv": ("jaxuav.env", "MultiAgentEnv"),
-    "UAVEnv": ("jaxuav.env", "UAVEnv"),
-    "RendezvousEnv": ("jaxuav.env", "RendezvousEnv"),
+    "UAVEnv": ("jaxuav.envs.uav", "UAVEnv"),
+    "RendezvousEnv": ("jaxuav.envs.rendezvous", "RendezvousEnv"),
     "WeightConditioned": ("jaxuav.env", "WeightConditioned"),
-    "Shielded": ("jaxuav.safety", "Shielded"),
-    "safety_filter": ("jaxuav.safety", "safety_filter"),
+    "ActorSpec": ("jaxuav.networks", "ActorSpec"),
+    "Shielded": ("jaxuav.envs.uav.safety", "Shielded"),
+    "safety_filter": ("jaxuav.envs.uav.safety", "safety_filter"),
 }
 
 __all__ = ["__version__", *_EXPORTS]

@@ -107,16 +107,19 @@ def set_aside(mgr: ocp.CheckpointManager, step: int, reason: str) -> Path:
     return dst
 
 
-def save(mgr: ocp.CheckpointManager, step: int, state: Any, config_dict: dict) -> None:
+def save(mgr: ocp.CheckpointManager, step: int, state: Any, config_dict: dict,
+         extra_meta: dict | None = None) -> None:
     """Save state at `step` (updates done) with its metadata; blocks until written and raises
     if the checkpoint did not come out complete. A checkpoint already at `step` (one left by an
-    earlier attempt at these updates) is set aside first, so the new state is always saved."""
+    earlier attempt at these updates) is set aside first, so the new state is always saved.
+    extra_meta: more JSON metadata saved beside it (e.g. the actor's spec)."""
     if step in mgr.all_steps():
         moved = set_aside(mgr, step, f"checkpoint {step}: replaced by a new save of update "
                                      f"{step} (it held an earlier attempt at these updates)")
         warn(f"checkpoint {step} already existed; moved it to {moved} and saving anew")
     meta = {"format_version": FORMAT_VERSION, "jaxuav_version": jaxuav.__version__,
-            "update": int(step), "config": config_dict, "processes": jax.process_count()}
+            "update": int(step), "config": config_dict, "processes": jax.process_count(),
+            **(extra_meta or {})}
     saved = mgr.save(step, args=ocp.args.Composite(
         state=ocp.args.StandardSave(_to_saveable(state)), meta=ocp.args.JsonSave(meta)),
         force=True)
@@ -174,16 +177,18 @@ def load_latest(mgr: ocp.CheckpointManager, load: Callable[[int], T],
     raise CheckpointError("no usable checkpoint:\n  " + "\n  ".join(errors))
 
 
-def restore(mgr: ocp.CheckpointManager, step: int, template: Any, config_dict: dict) -> Any:
-    """The state saved at `step`, checked against this run's config and the template's
-    shapes and dtypes; raises CheckpointError naming the step and the problem."""
+def restore(mgr: ocp.CheckpointManager, step: int, template: Any, config_dict: dict,
+            normalise: Callable[[dict], dict] = lambda saved: saved) -> Any:
+    """The state saved at `step`, checked against this run's config (the saved one read
+    through `normalise`, which brings an older version's form to this one's) and the
+    template's shapes and dtypes; raises CheckpointError naming the step and the problem."""
     meta = read_meta(mgr, step)
     processes = meta.get("processes", 1)
     if processes != jax.process_count():
         raise CheckpointError(f"checkpoint {step}: saved by a run of {processes} process(es), "
                               f"but this run has {jax.process_count()} (--num-processes); "
                               f"resume it with {processes}")
-    saved = meta.get("config", {})
+    saved = normalise(meta.get("config", {}))
     # Placement (the device count) may change between a save and a restore.
     diff = sorted(k for k in set(saved) | set(config_dict)
                   if k not in PLACEMENT_KEYS and saved.get(k) != config_dict.get(k))

@@ -12,9 +12,10 @@ import jax
 import numpy as np
 
 from jaxuav.baselines import reference_policy
+from jaxuav.commands import non_negative_int, positive_int
+from jaxuav.envs.uav import UAVEnv
+from jaxuav.envs.uav.viewer import plot_episode
 from jaxuav.evaluation import rollout_episode
-from jaxuav.env import UAVEnv
-from jaxuav.plotting import plot_episode
 
 
 def run(num_uavs: int = 4, seed: int = 0, out: str = "demo.png") -> str:
@@ -35,8 +36,8 @@ def run(num_uavs: int = 4, seed: int = 0, out: str = "demo.png") -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m jaxuav.demo",
                                  description=__doc__.splitlines()[0])
-    ap.add_argument("--num-uavs", type=int, default=4)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--num-uavs", type=positive_int, default=4)
+    ap.add_argument("--seed", type=non_negative_int, default=0)
     ap.add_argument("--out", default="demo.png", help="PNG file to write")
     args = ap.parse_args(argv)
     print(run(args.num_uavs, args.seed, args.out))

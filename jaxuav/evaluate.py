@@ -2,15 +2,16 @@
 
 Reloads the run's own config and checkpoint (never the current defaults), rolls out N episodes
 with the policy's mean action and with sampled actions, and the same scenarios (same keys)
-with the reference controller and a random policy, then writes RUN_DIR/eval/metrics.json, a
-picture of a few episodes, an animation of the first (episode_0.gif), an interactive 3D replay
-of them (replay.html, self-contained), and waypoint CSVs, and prints a summary table.
+with the env's non-learning planners (`EnvSpec.planners`; the UAV world's reference
+controller) and random actions; where a safety filter fits the env, the policy and each planner
+also fly through it. Writes RUN_DIR/eval/metrics.json, prints a summary table, and where the
+env has a viewer (`EnvSpec.viewer`), pictures of a few episodes (the UAV world's: PNGs, an
+animation of the first, an interactive 3D replay and waypoint CSVs).
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 import sys
 from pathlib import Path
@@ -18,19 +19,14 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from jaxuav import rundir
-from jaxuav.baselines import random_policy, reference_policy
-from jaxuav.config import NUM_REWARD_COMPONENTS, ConfigError, override
-from jaxuav.env.conditioning import check_weights
+from jaxuav import registry, rundir
+from jaxuav.baselines import random_policy
+from jaxuav.commands import non_negative_int, positive_int
+from jaxuav.config import ConfigError, override
 from jaxuav.evaluation import rollout_episode, rollout_stats
 from jaxuav.evaluation.summary import mean_ci, summarise
+from jaxuav.front import evaluate_front, format_front
 from jaxuav.policy import Policy, PolicyLoadError
-from jaxuav.registry import make_env
-from jaxuav.safety import shield_rates
-
-SHAPE_KEYS = ("fc_size", "rnn_size", "rnn", "cell", "critic", "activation",
-              "env.num_neighbours", "env.num_obstacles_observed", "env.patch_half",
-              "env.num_rays")
 
 
 @dataclasses.dataclass
@@ -38,9 +34,9 @@ class EvaluationReport:
     """What `evaluate` measured; `to_dict()` is RUN_DIR/eval/metrics.json.
 
     results: {policy name: {metric: {"mean", "ci95": [lo, hi]} or a number}} for policy_mean,
-    policy_mean_shielded (through the safety filter), policy_stochastic, reference,
-    reference_shielded and random, all flown on the same scenarios; shielded rows also hold
-    "shield": the filter's intervention rate, mean action change and causes.
+    policy_stochastic, each of the env's planners (e.g. reference) and random, all flown on the
+    same scenarios; where a safety filter fits the env, also policy_mean_shielded and
+    <planner>_shielded, whose rows hold "shield": how often the filter acted.
     """
 
     run_dir: str
@@ -50,13 +46,15 @@ class EvaluationReport:
     seed_index: int
     trained_seed: int
     out: str
-    num_uavs: int
+    env: str  # the env id
+    num_uavs: int  # agents flown
     trained_num_uavs: int
     overrides: list
     results: dict
-    weights: list  # the reward weights (alpha, beta, gamma) every policy's return is weighted by
+    weights: list  # the reward weights (one per reward component) every return is weighted by
     trained_weights: str  # "fixed" or "conditioned"
     shield: str  # the run's shield setting ("off", "eval", "train")
+    baseline: str  # the planner every return difference is taken against
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -73,119 +71,104 @@ def evaluate(run_dir: str | Path, episodes: int = 1000, step: int | None = None,
     "0.2,0.3,0.5" or a sequence; scaled to sum to 1 with a notice); every policy's return is
     weighted by it. A fixed-weight policy refuses any ω but its own."""
     run_dir = Path(run_dir)
-    if weights is not None:  # a malformed ω is refused before anything is loaded
-        check_weights(weights, NUM_REWARD_COMPONENTS)
+    if episodes < 1:
+        raise ConfigError([f"--episodes: must be >= 1, got {episodes}"])
     policy = Policy.load(run_dir, seed_index, step)
     config = policy.config
-    omega = policy.weights(weights)
-    changed = list(overrides) + ([f"env.num_uavs={num_uavs}"] if num_uavs else [])
-    refused = [o.split("=")[0] for o in changed if o.split("=")[0] in SHAPE_KEYS]
-    if refused:
-        raise ConfigError([f"{k}: the checkpoint's networks depend on it, so evaluation cannot "
-                           f"change it (train a new run instead)" for k in refused])
+    omega = policy.weights(weights)  # a malformed ω is refused before anything is flown
+    changed = list(overrides) + (
+        [f"env.{registry.spec(config.env.id).agents_key}={num_uavs}"] if num_uavs else [])
     if changed:
         config = override(config, changed)
-    env = make_env(config)
-    params = policy.env_params_for(config.env_params(), omega)
-    n = config.env.num_uavs
+    spec = registry.spec(config.env.id)
+    env, params = registry.make_from(config.env)
+    if (env.obs_size, env.action_size) != (policy.spec.obs_size, policy.spec.action_size):
+        raise ConfigError([f"{', '.join(o.split('=')[0] for o in changed)}: the policy reads "
+                           f"{policy.spec.obs_size} observation numbers and gives "
+                           f"{policy.spec.action_size} actions, this env {env.obs_size} and "
+                           f"{env.action_size}: the checkpoint's networks depend on them (train "
+                           f"a new run instead)"])
+    params = policy.env_params_for(params, omega)
+    n = env.num_agents
     hidden = policy.init_hidden(n)
     key = jax.random.key(seed)
-    shielded = policy.shielded_env(env)
-    policies = {  # name: (policy_fn, initial carry, env it flies in)
-        "policy_mean": (policy.rollout_fn(True, omega), hidden, env),
-        "policy_mean_shielded": (policy.rollout_fn(True, omega), hidden, shielded),
-        "policy_stochastic": (policy.rollout_fn(False, omega), hidden, env),
-        "reference": (reference_policy(env, params), None, env),
-        "reference_shielded": (reference_policy(env, params), None, shielded),
-        "random": (random_policy(env.action_size), None, env),
-    }
+    shielded = policy.shielded_env(env) if policy.shield is not None else None
+    planners = {name: _with_carry(registry.load_member(ref)(env, params))
+                for name, ref in spec.planners.items()}
+    # name: (policy_fn, initial carry, env it flies in); each bare row is followed by its
+    # row through the safety filter, where one fits the env.
+    policies = {}
+    bare = [("policy_mean", policy.rollout_fn(True, omega), hidden),
+            ("policy_stochastic", policy.rollout_fn(False, omega), hidden),
+            *((name, fn, carry) for name, (fn, carry) in planners.items()),
+            ("random", random_policy(env.action_size), None)]
+    for name, fn, carry in bare:
+        policies[name] = (fn, carry, env)
+        if shielded is not None and name not in ("policy_stochastic", "random"):
+            policies[f"{name}_shielded"] = (fn, carry, shielded)
+    baseline = next(iter(planners), "random")
     results, returns = {}, {}
     for name, (fn, carry, flown) in policies.items():
         stats = rollout_stats(flown, fn, key, episodes, params, init_carry=carry)
-        results[name] = summarise(stats, n, float(params.dt))
+        results[name] = summarise(stats, flown, params, spec.report)
         if flown is shielded:
-            results[name]["shield"] = shield_rates(stats)
+            results[name]["shield"] = policy.shield.rates(stats)
         returns[name] = np.asarray(stats["return"])
     # Every policy flew the same scenarios (same key), so the return difference to the
-    # reference controller can be compared episode by episode: a much tighter interval than
+    # baseline planner can be compared episode by episode: a much tighter interval than
     # comparing the two means' own intervals.
     for name in results:
-        results[name]["return_minus_reference"] = mean_ci(returns[name] - returns["reference"])
+        results[name][f"return_minus_{baseline}"] = mean_ci(returns[name] - returns[baseline])
     out = Path(out) if out is not None else eval_dir(run_dir, seed_index)
     out.mkdir(parents=True, exist_ok=True)
     report = EvaluationReport(
         run_dir=str(run_dir), checkpoint=policy.step, episodes=episodes, seed=seed,
         seed_index=seed_index, trained_seed=config.seed + seed_index, out=str(out),
-        num_uavs=n, trained_num_uavs=policy.config.env.num_uavs, overrides=changed,
-        results=results, weights=np.asarray(params.reward_weights).tolist(),
-        trained_weights=config.weights, shield=config.shield)
+        env=config.env.id, num_uavs=n, trained_num_uavs=policy.env.num_agents,
+        overrides=changed, results=results, weights=np.asarray(omega).tolist(),
+        trained_weights=config.weights, shield=config.shield, baseline=baseline)
     rundir.write_json(out / "metrics.json", report.to_dict())
-    if pictures:  # the policy as it is meant to fly: through the filter unless shield=off
-        name = "policy_mean" if config.shield == "off" else "policy_mean_shielded"
-        fn, carry, flown = policies[name]
-        _pictures(flown, params, (fn, carry), out, seed,
-                  "learned policy (mean action" + (")" if config.shield == "off"
-                                                   else ", through the safety filter)"))
+    if pictures and spec.viewer is not None:
+        # The policy as it is meant to fly: through the filter unless shield=off.
+        filtered = config.shield != "off" and shielded is not None
+        fn, carry, flown = policies["policy_mean_shielded" if filtered else "policy_mean"]
+        label = "learned policy (mean action" + (", through the safety filter)" if filtered
+                                                 else ")")
+        episodes_drawn = []
+        for k in range(3):
+            traj, state = rollout_episode(flown, fn, jax.random.key(seed + k), params,
+                                          init_carry=carry)
+            episodes_drawn.append((traj, state, f"{label}, episode {k}"))
+        registry.load_member(spec.viewer)(episodes_drawn, flown, params, out, label)
     return report
+
+
+def _with_carry(planned) -> tuple:
+    """A planner's (policy_fn, initial carry); a stateless planner gives the function alone."""
+    return planned if isinstance(planned, tuple) else (planned, None)
 
 
 def eval_dir(run_dir: Path, seed_index: int) -> Path:
     return run_dir / ("eval" if seed_index == 0 else f"eval_seed{seed_index}")
 
 
-def _pictures(env, params, policy, out: Path, seed: int, label: str, count: int = 3) -> None:
-    """trajectories*.png, episode_0.gif, waypoints/episode_*.csv and replay.html (all
-    `count` episodes in one interactive 3D page)."""
-    from jaxuav.plotting import animate_episode, plot_episode
-    from jaxuav.replay import write_replay_html
-
-    fn, carry = policy
-    (out / "waypoints").mkdir(exist_ok=True)
-    episodes = []
-    for k in range(count):
-        traj, state = rollout_episode(env, fn, jax.random.key(seed + k), params,
-                                      init_carry=carry)
-        arrived, crashed = int(np.sum(state.arrived)), int(np.sum(state.crashed))
-        title = (f"{label}, episode {k}: {arrived}/{env.num_uavs} arrived, "
-                 f"{crashed} crashed, coverage {float(np.mean(state.covered)):.0%}")
-        name = "trajectories.png" if k == 0 else f"trajectories_{k}.png"
-        plot_episode(traj, state, params, out / name, title=title)
-        write_waypoints(traj, params, out / "waypoints" / f"episode_{k}.csv")
-        if k == 0:
-            animate_episode(traj, state, params, out / "episode_0.gif")
-        episodes.append((traj, state, f"episode {k}"))
-    write_replay_html(episodes, params, out / "replay.html",
-                      title=label)
-
-
-def write_waypoints(traj: dict, params, path: Path) -> None:
-    """One row per UAV and time step: t (s), uav, x, y, z (m), vx, vy, vz (m/s), status."""
-    pos = np.asarray(traj["pos"])
-    dt = float(params.dt)
-    vel = np.concatenate([np.diff(pos, axis=0) / dt, np.zeros((1,) + pos.shape[1:])], 0)
-    with open(path, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["t_s", "uav", "x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps", "status"])
-        for t in range(pos.shape[0]):
-            for i in range(pos.shape[1]):
-                status = ("crashed" if traj["crashed"][t, i] else
-                          "arrived" if traj["arrived"][t, i] else "flying")
-                w.writerow([f"{t * dt:.2f}", i, *(f"{v:.3f}" for v in pos[t, i]),
-                            *(f"{v:.3f}" for v in vel[t, i]), status])
-
-
 def format_table(report: EvaluationReport) -> str:
-    rows = [f"{'policy':<21} {'at target':>10} {'team':>6} {'crashed':>8} {'coverage':>9} "
-            f"{'return':>16} {'vs reference':>16} {'length':>7} {'filtered':>8}"]
+    first = next(iter(report.results.values()))
+    extra = [k for k in ("coverage",) if k in first]  # the env's headline metric, if it has one
+    vs = f"vs {report.baseline}"
+    rows = [f"{'policy':<21} {'at goal':>8} {'team':>6} {'crashed':>8} "
+            + "".join(f"{k:>9} " for k in extra)
+            + f"{'return':>16} {vs:>16} {'length':>7} {'filtered':>8}"]
     for name, r in report.results.items():
         ret = r["return"]
         half = (ret["ci95"][1] - ret["ci95"][0]) / 2
-        diff = r["return_minus_reference"]
+        diff = r[f"return_minus_{report.baseline}"]
         diff_half = (diff["ci95"][1] - diff["ci95"][0]) / 2
         filtered = f"{r['shield']['intervention_rate']:>8.1%}" if "shield" in r else ""
-        rows.append(f"{name:<21} {r['success_rate']['mean']:>10.1%} "
+        rows.append(f"{name:<21} {r['success_rate']['mean']:>8.1%} "
                     f"{r['team_success_rate']['mean']:>6.1%} {r['crash_rate']['mean']:>8.1%} "
-                    f"{r['coverage']['mean']:>9.1%} {ret['mean']:>+9.3f} ± {half:.3f} "
+                    + "".join(f"{r[k]['mean']:>9.1%} " for k in extra)
+                    + f"{ret['mean']:>+9.3f} ± {half:.3f} "
                     f"{diff['mean']:>+9.3f} ± {diff_half:.3f} "
                     f"{r['episode_length']['mean']:>7.1f} {filtered}")
     return "\n".join(rows)
@@ -195,11 +178,14 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m jaxuav.evaluate", description=__doc__.split(
         "\n")[0])
     ap.add_argument("run_dir")
-    ap.add_argument("--checkpoint", type=int, help="checkpoint step (default: latest)")
-    ap.add_argument("--episodes", type=int, default=1000)
-    ap.add_argument("--num-uavs", type=int, help="evaluate with another number of UAVs")
-    ap.add_argument("--seed", type=int, default=1000, help="seed of the evaluation scenarios")
-    ap.add_argument("--seed-index", type=int, default=0,
+    ap.add_argument("--checkpoint", type=non_negative_int,
+                    help="checkpoint step (default: latest)")
+    ap.add_argument("--episodes", type=positive_int, default=1000)
+    ap.add_argument("--num-uavs", "--num-agents", dest="num_uavs", type=positive_int,
+                    help="evaluate with another number of agents (UAVs)")
+    ap.add_argument("--seed", type=non_negative_int, default=1000,
+                    help="seed of the evaluation scenarios")
+    ap.add_argument("--seed-index", type=non_negative_int, default=0,
                     help="which trained seed of a num_seeds > 1 run (0 .. num_seeds - 1)")
     ap.add_argument("--out", help="output directory (default: RUN_DIR/eval, or "
                                    "RUN_DIR/eval_seed<I> for --seed-index I)")
@@ -222,7 +208,7 @@ def main(argv: list[str] | None = None) -> int:
     except (PolicyLoadError, ConfigError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    print(f"{report.episodes} episodes, {report.num_uavs} UAVs (trained with "
+    print(f"{report.episodes} episodes of {report.env}, {report.num_uavs} agents (trained with "
           f"{report.trained_num_uavs}), checkpoint {report.checkpoint}, trained seed "
           f"{report.trained_seed}, reward weights {report.weights} ({report.trained_weights} "
           f"weights in training)")
@@ -232,13 +218,11 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _front(args) -> int:
-    from jaxuav.evaluation.front import evaluate_front, format_front, parse_grid
-
     if args.overrides or args.num_uavs or args.weights:
         raise ValueError("--weights-grid: evaluates the run as trained; leave out --weights, "
                          "--num-uavs and env overrides")
     out = Path(args.out) if args.out else eval_dir(Path(args.run_dir), args.seed_index)
-    front = evaluate_front(args.run_dir, parse_grid(args.weights_grid), args.episodes,
+    front = evaluate_front(args.run_dir, args.weights_grid, args.episodes,
                            args.seed, args.compare, out / "pareto", args.checkpoint,
                            args.seed_index)
     print(format_front(front))

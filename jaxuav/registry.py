@@ -1,89 +1,194 @@
-"""Named scenarios: `jaxuav.make("UAV-v0", **shape_kwargs) -> (env, params)`.
+"""Registered envs: `jaxuav.make("UAV-v0", **kwargs) -> (env, params)`, and what each id brings.
 
-In the spirit of `gymnax.make`, `jumanji.make` and `jaxmarl.make`: a name gives an env (shape
-integers) and its params (physics, reward); keyword arguments override the shapes. A config
-names its scenario with `env.scenario`; its other `env.*` keys override the scenario's values.
+In the spirit of `gymnax.make`, `jumanji.make` and `jaxmarl.make`: an id gives an env (its
+constructor's keyword arguments fix array shapes) and its params (physics, reward). A config
+names its env with `env.id`; its other `env.*` keys are the env's own keyword arguments and
+params fields, checked by the env itself (see `jaxuav.config.env_section`).
+
+An `EnvSpec` says, besides how to make the env, everything the layers above need and that
+only the env knows: how to report an episode (`report`), how to draw episodes (`viewer`), the
+safety filter that fits it (`shield`), and its non-learning planners (`planners`). A new env
+is one `register(EnvSpec(...))` line here (or in the user's own code, before the config that
+names it is loaded).
 """
 
 from __future__ import annotations
 
+import importlib
+import inspect
 from dataclasses import dataclass, field
-from typing import Any, Callable
-
-from jaxuav.env.rendezvous import RendezvousEnv
-from jaxuav.env.types import EnvParams
-from jaxuav.env.uav_env import UAVEnv
+from typing import Any, Callable, Mapping
 
 
 @dataclass(frozen=True)
-class Scenario:
-    """An env class, its shape integers and the EnvParams values that differ from defaults."""
+class EnvSpec:
+    """One registered env.
 
-    make_env: Callable[..., Any]
-    shapes: dict = field(default_factory=dict)
-    params: dict = field(default_factory=dict)
+    make(**kwargs) -> env of the contract; kwargs: this id's constructor keyword arguments (the
+    rest keep make's defaults); params: the params values that differ from env.default_params.
+    report(stats, env, params) -> {name: value}: env-specific entries of an episode report,
+    beside the generic ones (`jaxuav.evaluation.summary`); None: generic only.
+    viewer: "module:function" of `draw(episodes, env, params, out, label)`, which writes
+    pictures of recorded episodes [(traj, final state, title)] into the folder out; None: the
+    env has no viewer.
+    shield: "module:object" of the env's safety filter, an object with `wrap(env, settings)`
+    (the env with the filter in front of its actions), `apply(env, params, settings, obs,
+    action)` (one step's actions filtered) and `rates(stats)` (how often it acted); None: no
+    filter fits the env.
+    planners: {name: "module:function" of `policy(env, params)`, which gives a policy_fn of
+    `rollout_stats`, or (policy_fn, its initial carry) for a planner with a state}:
+    non-learning planners that evaluation flies on the same scenarios as the learned policy.
+    The references are strings, imported on use: the registry sits below the layers they
+    live in (and below plotting libraries).
+    requires: the pip extra the env needs (named in the error when it is missing).
+    agents_key: the constructor keyword that sets the number of agents (None: fixed).
+    """
+
+    id: str
+    make: Callable[..., Any]
+    kwargs: Mapping[str, Any] = field(default_factory=dict)
+    params: Mapping[str, Any] = field(default_factory=dict)
     about: str = ""
+    report: Callable[..., dict] | None = None
+    viewer: str | None = None
+    shield: str | None = None
+    planners: Mapping[str, str] = field(default_factory=dict)
+    requires: str | None = None
+    agents_key: str | None = "num_agents"
+
+    def constructor_defaults(self) -> dict[str, Any]:
+        """{keyword: value} of every constructor argument: this id's, else make's default."""
+        signature = inspect.signature(self.make)
+        defaults = {k: p.default for k, p in signature.parameters.items()
+                    if p.default is not inspect.Parameter.empty}
+        return {**defaults, **self.kwargs}
+
+    def make_env(self, **kwargs) -> tuple[Any, Any]:
+        """(env, params): the env with kwargs over this id's, and this id's params."""
+        env = self.make(**{**self.kwargs, **kwargs})
+        params = env.default_params
+        if self.params:
+            params = params.replace(**as_param_values(params, self.params))
+        return env, params
 
 
-SCENARIOS: dict[str, Scenario] = {
-    "UAV-v0": Scenario(UAVEnv, about="the default: 4 UAVs, 8 obstacles, calm air"),
-    "UAV-dense-v0": Scenario(UAVEnv, {"num_obstacles": 16},
-                             about="16 obstacles in the same band: narrower gaps"),
-    "UAV-windy-v0": Scenario(UAVEnv, params={"wind_std": 1.0, "wind_mean": (0.3, 0.0, 0.0)},
-                             about="gusts of 1 m/s^2 per step and a steady cross-wind"),
-    "UAV-8-v0": Scenario(UAVEnv, {"num_uavs": 8}, about="8 UAVs"),
-    "UAV-reduced-sensing-v0": Scenario(UAVEnv, {"num_rays": 0}, {"sensing_radius": 20.0},
-                                       about="no range rays and a 20 m sensing radius"),
-    "Rendezvous-v0": Scenario(RendezvousEnv, {"num_agents": 3},
-                              about="3 point masses in 2D meet at a common point"),
-}
+def load_member(reference: str):
+    """The object a "module:name" reference of a spec (viewer, shield, planner) names."""
+    module, name = reference.split(":")
+    return getattr(importlib.import_module(module), name)
 
 
-def scenario(name: str) -> Scenario:
-    if name not in SCENARIOS:
-        raise KeyError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIOS)}")
-    return SCENARIOS[name]
-
-
-def make(name: str = "UAV-v0", **shape_kwargs) -> tuple[Any, Any]:
-    """(env, params) of a named scenario; keyword arguments override its shape integers."""
-    s = scenario(name)
-    env = s.make_env(**{**s.shapes, **shape_kwargs})
-    params = env.default_params
-    if s.params:
-        params = params.replace(**_as_param_values(params, s.params))
-    return env, params
-
-
-def _as_param_values(params: Any, values: dict) -> dict:
-    """Lists and tuples become arrays where the params hold arrays (e.g. wind_mean)."""
+def as_param_values(params: Any, values: Mapping[str, Any]) -> dict:
+    """Lists and tuples become arrays where the params hold arrays (e.g. wind_mean), tuples
+    where they hold tuples."""
     import jax.numpy as jnp
 
     out = {}
     for k, v in values.items():
         default = getattr(params, k)
-        out[k] = jnp.asarray(v, jnp.float32) if hasattr(default, "shape") else v
+        if hasattr(default, "shape"):
+            out[k] = jnp.asarray(v, jnp.float32)
+        elif isinstance(default, tuple):
+            out[k] = tuple(float(x) for x in v)
+        else:
+            out[k] = v
     return out
 
 
-def uav_scenario_names() -> list[str]:
-    """The scenarios a config can name (`env.scenario`): those of `UAVEnv`."""
-    return [k for k, s in SCENARIOS.items() if s.make_env is UAVEnv]
+_SPECS: dict[str, EnvSpec] = {}
 
 
-def config_defaults(name: str) -> dict:
-    """{"env.<key>": value} that UAV scenario `name` sets, as a config's defaults."""
-    s = scenario(name)
-    assert s.make_env is UAVEnv and set(s.params) <= set(EnvParams.__dataclass_fields__)
-    values = {**s.shapes, **{k: list(v) if isinstance(v, tuple) else v
-                             for k, v in s.params.items()}}
-    return {f"env.{k}": v for k, v in values.items()}
+def register(spec: EnvSpec) -> EnvSpec:
+    """Add `spec` under its id (an id registered twice is refused: ids name results)."""
+    if spec.id in _SPECS and _SPECS[spec.id] != spec:
+        raise ValueError(f"env id {spec.id!r} is already registered")
+    _SPECS[spec.id] = spec
+    return spec
 
 
-def make_env(config) -> UAVEnv:
-    """The UAV env of a `Config` (its params are `config.env_params()`)."""
-    e = config.env
-    return UAVEnv(num_uavs=e.num_uavs, num_obstacles=e.num_obstacles, grid_size=e.grid_size,
-                  num_neighbours=e.num_neighbours,
-                  num_obstacles_observed=e.num_obstacles_observed, patch_half=e.patch_half,
-                  num_rays=e.num_rays)
+def ids() -> list[str]:
+    return list(_SPECS)
+
+
+def spec(env_id: str) -> EnvSpec:
+    if env_id not in _SPECS:
+        raise KeyError(f"unknown env id {env_id!r}; choose one of {', '.join(_SPECS)}")
+    return _SPECS[env_id]
+
+
+def make(env_id: str = "UAV-v0", **kwargs) -> tuple[Any, Any]:
+    """(env, params) of a registered id; keyword arguments override its constructor's."""
+    return spec(env_id).make_env(**kwargs)
+
+
+def make_from(env_section) -> tuple[Any, Any]:
+    """(env, params) of a config's env section (`jaxuav.config.EnvConfig`: id, kwargs,
+    params overrides)."""
+    env, params = spec(env_section.id).make_env(**env_section.kwargs)
+    if env_section.params:
+        params = params.replace(**as_param_values(params, env_section.params))
+    return env, params
+
+
+def make_env(config) -> Any:
+    """The env of a `Config` (its params: `config.env_params()`)."""
+    return make_from(config.env)[0]
+
+
+def shield_of(env_id: str):
+    """The safety filter that fits the env of `env_id` (see `EnvSpec.shield`), or None."""
+    reference = spec(env_id).shield
+    return None if reference is None else load_member(reference)
+
+
+# ------------------------------------------------------------------------------ the envs
+def _uav(**kwargs):
+    from jaxuav.envs.uav import UAVEnv
+
+    return UAVEnv(**kwargs)
+
+
+_uav.__signature__ = inspect.signature(
+    lambda num_uavs=4, num_obstacles=8, grid_size=20, num_neighbours=3,
+    num_obstacles_observed=3, patch_half=2, num_rays=16: None)
+
+
+def _uav_report(stats, env, params):
+    from jaxuav.envs.uav.summary import report
+
+    return report(stats, env, params)
+
+
+def _rendezvous(num_agents: int = 3):
+    from jaxuav.envs.rendezvous import RendezvousEnv
+
+    return RendezvousEnv(num_agents)
+
+
+def _simple_spread(num_agents: int = 3, num_landmarks: int = 3, local_ratio: float = 0.5):
+    """JaxMARL's MPE simple_spread with continuous actions, on the contract."""
+    from jaxuav.adapters.jaxmarl import make_jaxmarl
+
+    return make_jaxmarl("MPE_simple_spread_v3", action_type="Continuous",
+                        num_agents=num_agents, num_landmarks=num_landmarks,
+                        local_ratio=local_ratio)
+
+
+_UAV = dict(make=_uav, report=_uav_report, viewer="jaxuav.envs.uav.viewer:draw_episodes",
+            shield="jaxuav.envs.uav.safety:UAV_SHIELD",
+            planners={"reference": "jaxuav.baselines.reference:reference_policy"},
+            agents_key="num_uavs")
+
+register(EnvSpec("UAV-v0", **_UAV, about="the default: 4 UAVs, 8 obstacles, calm air"))
+register(EnvSpec("UAV-dense-v0", **_UAV, kwargs={"num_obstacles": 16},
+                 about="16 obstacles in the same band: narrower gaps"))
+register(EnvSpec("UAV-windy-v0", **_UAV, params={"wind_std": 1.0, "wind_mean": (0.3, 0.0, 0.0)},
+                 about="gusts of 1 m/s^2 per step and a steady cross-wind"))
+register(EnvSpec("UAV-8-v0", **_UAV, kwargs={"num_uavs": 8}, about="8 UAVs"))
+register(EnvSpec("UAV-reduced-sensing-v0", **_UAV, kwargs={"num_rays": 0},
+                 params={"sensing_radius": 20.0},
+                 about="no range rays and a 20 m sensing radius"))
+register(EnvSpec("Rendezvous-v0", _rendezvous, kwargs={"num_agents": 3},
+                 about="3 point masses in 2D meet at a common point"))
+register(EnvSpec("MPE-simple-spread-v3", _simple_spread, requires="jaxmarl",
+                 about="JaxMARL's MPE simple_spread (continuous actions) through from_jaxmarl"))

@@ -15,7 +15,8 @@ pytest.importorskip("pettingzoo")
 from pettingzoo.test import parallel_api_test, parallel_seed_test
 
 from jaxuav.adapters import to_pettingzoo
-from jaxuav.env import AutoResetWrapper, UAVEnv
+from jaxuav.env import AutoResetWrapper
+from jaxuav.envs.uav import UAVEnv
 
 MAX_STEPS = 30
 AGENTS = ["uav_0", "uav_1"]
@@ -173,7 +174,7 @@ def test_compiles_once(params):
 @pytest.mark.filterwarnings("error")
 def test_another_env_of_the_contract_passes_the_api_test():
     """The adapter reads only the contract: the 2D rendezvous env (2 actions) passes too."""
-    from jaxuav.env import RendezvousEnv
+    from jaxuav.envs.rendezvous import RendezvousEnv
 
     env = RendezvousEnv(num_agents=3)
     pz = to_pettingzoo(env, env.default_params.replace(max_steps=25), seed=1)

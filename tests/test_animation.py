@@ -1,12 +1,12 @@
-"""jaxuav.plotting.animate_episode writes a small multi-frame GIF of one episode."""
+"""jaxuav.envs.uav.viewer.animate_episode writes a small multi-frame GIF of one episode."""
 
 import jax
 from PIL import Image
 
 from jaxuav.baselines import reference_policy
 from jaxuav.evaluation import rollout_episode
-from jaxuav.env import UAVEnv
-from jaxuav.plotting import animate_episode
+from jaxuav.envs.uav import UAVEnv
+from jaxuav.envs.uav.viewer import animate_episode
 
 
 def test_animate_episode_writes_a_gif(tmp_path):

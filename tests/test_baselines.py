@@ -7,9 +7,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxuav.baselines import decode_obs, random_action, reference_action, reference_policy
+from jaxuav.baselines import random_action, reference_action, reference_policy
+from jaxuav.envs.uav.obs_layout import decode_obs
 from jaxuav.evaluation import rollout_stats
-from jaxuav.env import UAVEnv
+from jaxuav.envs.uav import UAVEnv
 
 NUM_EPISODES = 64
 

@@ -27,8 +27,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from jaxuav.env import AutoResetWrapper, UAVEnv
-from jaxuav.env.obs_layout import NeighbourSlot, ObsBlocks, ObsLayout, ObstacleSlot
+from jaxuav.env import AutoResetWrapper
+
+from jaxuav.envs.uav import UAVEnv
+from jaxuav.envs.uav.obs_layout import NeighbourSlot, ObsBlocks, ObsLayout, ObstacleSlot
 
 N = 4  # UAVs in the main test env
 T_ROLL, B_ROLL = 400, 16  # long rollouts: steps x envs

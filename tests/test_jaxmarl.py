@@ -18,7 +18,8 @@ from jaxmarl.wrappers.baselines import LogWrapper
 
 from jaxuav.adapters import from_jaxmarl, to_jaxmarl
 from jaxuav.config import load
-from jaxuav.env import AutoResetWrapper, MultiAgentEnv, UAVEnv
+from jaxuav.env import AutoResetWrapper, MultiAgentEnv
+from jaxuav.envs.uav import UAVEnv
 from jaxuav.train import make_train
 
 MAX_STEPS = 30

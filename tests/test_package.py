@@ -16,7 +16,7 @@ HOST_LAYER = ("jaxuav.runner", "jaxuav.train", "jaxuav.evaluate", "jaxuav.cli", 
 
 def test_library_modules_never_import_the_host_layer():
     code = ("import sys, jaxuav.env, jaxuav.registry, jaxuav.mappo.trainer, jaxuav.policy, "
-            "jaxuav.evaluation, jaxuav.baselines, jaxuav.checkpoint, jaxuav.replay; "
+            "jaxuav.evaluation, jaxuav.baselines, jaxuav.checkpoint, jaxuav.envs.uav.replay; "
             f"print([m for m in {HOST_LAYER!r} if m in sys.modules])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=300)

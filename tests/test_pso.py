@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import jaxuav
-from jaxuav.baselines import PSOConfig, plan, plan_return, pso_policy, pso_rollout_stats
+from jaxuav.baselines import PSOConfig, plan, plan_return, pso_policy
 from jaxuav.baselines.pso import shift
 from jaxuav.evaluation import rollout_stats
 
@@ -46,7 +46,8 @@ def test_plan_improves_its_objective(scene):
 
 def test_pso_flies_uavs_to_targets_without_obstacles():
     env, params = jaxuav.make("UAV-v0", num_uavs=2, num_obstacles=0)
-    stats = pso_rollout_stats(env, params, jax.random.key(0), 8, SMALL)
+    policy, carry = pso_policy(env, params, SMALL)
+    stats = rollout_stats(env, policy, jax.random.key(0), 8, params, carry, with_state=True)
     assert stats["arrivals"].mean() >= 0.9
     assert stats["crashes"].sum() == 0
 

@@ -1,4 +1,4 @@
-"""jaxuav.replay writes a self-contained HTML page that a real (headless) Chromium draws.
+"""jaxuav.envs.uav.replay writes a self-contained HTML page that a real (headless) Chromium draws.
 
 The browser test loads the page through chromedriver, records every JavaScript error, checks
 that plotly built the WebGL scene with all traces, drives the page's own slider and dropdown,
@@ -19,9 +19,9 @@ import pytest
 from PIL import Image
 
 from jaxuav.baselines import random_action, reference_policy
-from jaxuav.env import UAVEnv
+from jaxuav.envs.uav import UAVEnv
 from jaxuav.evaluation import rollout_episode
-from jaxuav.replay import replay_figure, write_replay_html
+from jaxuav.envs.uav.replay import replay_figure, write_replay_html
 
 WINDOW = (1400, 900)  # px
 # Catch errors thrown before the test can look (plotly draws while the page loads).

@@ -9,9 +9,9 @@ import pytest
 from conftest import CONFIGS
 from jaxuav.baselines import random_policy
 from jaxuav.config import ConfigError, load
-from jaxuav.env import UAVEnv
+from jaxuav.envs.uav import UAVEnv
 from jaxuav.evaluation import rollout_stats
-from jaxuav.safety import ShieldParams, Shielded, safety_filter
+from jaxuav.envs.uav.safety import ShieldParams, Shielded, safety_filter
 
 ENV = UAVEnv(num_uavs=2, num_obstacles=1, grid_size=10)
 PARAMS = ENV.default_params.replace(max_steps=150)

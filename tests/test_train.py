@@ -9,7 +9,9 @@ import pytest
 
 from conftest import CONFIGS, fresh_state
 from jaxuav.config import ConfigError, load
-from jaxuav.env import MultiAgentEnv, RendezvousEnv, UAVEnv
+from jaxuav.env import MultiAgentEnv
+from jaxuav.envs.rendezvous import RendezvousEnv
+from jaxuav.envs.uav import UAVEnv
 from jaxuav.networks import RecurrentCore, initial_hidden
 from jaxuav.policy import Policy
 from jaxuav.train import Trainer, make_train

@@ -11,7 +11,8 @@ import pytest
 from conftest import CONFIGS, fresh_state
 from jaxuav import runner
 from jaxuav.config import ConfigError, load
-from jaxuav.env import AutoResetWrapper, UAVEnv
+from jaxuav.env import AutoResetWrapper
+from jaxuav.envs.uav import UAVEnv
 from jaxuav.env.conditioning import WeightConditioned, WeightDistribution, check_weights
 from jaxuav.evaluation import rollouts
 from jaxuav.evaluation.front import fly, parse_grid

@@ -25,7 +25,9 @@ except ImportError as err:
     raise ImportError("jaxuav.adapters.jaxmarl needs the optional extra: "
                       "pip install 'jaxuav[jaxmarl]'") from err
 
-from jaxuav.env import AutoResetWrapper, MultiAgentEnv, UAVEnv
+from jaxuav.env import AutoResetWrapper, MultiAgentEnv
+
+from jaxuav.envs.uav import UAVEnv
 from jaxuav.env.protocol import ArraySpec
 
 
@@ -156,8 +158,9 @@ class JaxMARLContractEnv:
 
     reward_components = ("reward",)
 
-    def __init__(self, env: JaxMARLEnv):
+    def __init__(self, env: JaxMARLEnv, made: tuple | None = None):
         self.env = env
+        self.made = made  # (name, sorted kwargs) when made by `make_jaxmarl`: equal if equal
         self.agents = list(env.agents)
         self.num_agents = len(self.agents)
         obs_spaces = [env.observation_space(agent) for agent in self.agents]
@@ -187,11 +190,12 @@ class JaxMARLContractEnv:
         self._obs_high = max([float(np.max(s.high)) for s in obs_spaces] + [0.0] * padded)
         self._max_steps = getattr(env, "max_steps", None)
 
-    def __eq__(self, other):  # the same wrapped env object: the same pure functions
-        return type(other) is type(self) and other.env is self.env
+    def __eq__(self, other):  # the same made env, or the same wrapped env object
+        return type(other) is type(self) and (other.env is self.env or (
+            self.made is not None and other.made == self.made))
 
     def __hash__(self):
-        return hash((type(self).__name__, id(self.env)))
+        return hash((type(self).__name__, self.made or id(self.env)))
 
     @property
     def default_params(self) -> tuple:
@@ -263,3 +267,14 @@ def from_jaxmarl(env: JaxMARLEnv) -> JaxMARLContractEnv:
     if not isinstance(env, JaxMARLEnv):
         raise TypeError(f"from_jaxmarl needs a jaxmarl MultiAgentEnv, got {type(env).__name__}")
     return JaxMARLContractEnv(env)
+
+
+def make_jaxmarl(name: str, **kwargs) -> JaxMARLContractEnv:
+    """`from_jaxmarl(jaxmarl.make(name, **kwargs))`, equal to any other env made with the same
+    name and kwargs (so compiled programs keyed on the env are shared); a clear error names the
+    extra to install when JaxMARL is missing."""
+    try:
+        import jaxmarl
+    except ImportError as err:
+        raise ImportError(f"{name} needs JaxMARL: pip install 'jaxuav[jaxmarl]'") from err
+    return JaxMARLContractEnv(jaxmarl.make(name, **kwargs), (name, tuple(sorted(kwargs.items()))))

@@ -15,7 +15,9 @@ except ImportError as err:
     raise ImportError("jaxuav.adapters.pettingzoo needs the optional extra: "
                       "pip install 'jaxuav[pettingzoo]'") from err
 
-from jaxuav.env import AutoResetWrapper, MultiAgentEnv, UAVEnv
+from jaxuav.env import AutoResetWrapper, MultiAgentEnv
+
+from jaxuav.envs.uav import UAVEnv
 
 
 class UAVParallelEnv(ParallelEnv):

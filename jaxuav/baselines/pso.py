@@ -61,8 +61,7 @@ import jax
 import jax.numpy as jnp
 from jax.tree_util import Partial
 
-from jaxuav.env.types import EnvParams, EnvState
-from jaxuav.evaluation.rollouts import rollout_stats
+from jaxuav.envs.uav.types import EnvParams, EnvState
 
 
 @dataclass(frozen=True)
@@ -313,10 +312,3 @@ def pso_policy(env, params: EnvParams, config: PSOConfig | None = None
                     clock=jnp.zeros((), jnp.int32))
     return Partial(fn, params), init
 
-
-def pso_rollout_stats(env, params: EnvParams, key: jax.Array, num_episodes: int,
-                      config: PSOConfig | None = None) -> dict[str, Any]:
-    """`rollout_stats` of the planner: the same episodes (reset keys, gusts) as any other policy
-    evaluated with the same key. Returns rollout_stats' per-episode numpy arrays."""
-    policy, carry = pso_policy(env, params, config)
-    return rollout_stats(env, policy, key, num_episodes, params, carry, with_state=True)

@@ -24,6 +24,7 @@ import numpy as np
 from flax import struct
 
 from jaxuav.env.protocol import ArraySpec
+from jaxuav.env.wrapper import Wrapper
 
 
 @dataclass(frozen=True)
@@ -55,7 +56,7 @@ class ConditionedState:
     weights: jax.Array  # (R,) ω of this episode
 
 
-class WeightConditioned:
+class WeightConditioned(Wrapper):
     """`env` with per-episode reward weights ω in its state and its observations."""
 
     def __init__(self, env, distribution: WeightDistribution | None = None):
@@ -64,9 +65,6 @@ class WeightConditioned:
                             f"reward_weights to condition on")
         self.env, self.distribution = env, distribution
         self.num_weights = len(env.reward_components)
-
-    def __getattr__(self, name):  # names and sizes the wrapper does not change
-        return getattr(self.env, name)
 
     def __eq__(self, other):
         return (type(other) is type(self) and other.env == self.env
@@ -89,11 +87,6 @@ class WeightConditioned:
     def global_state_spec(self, params) -> ArraySpec:
         return ArraySpec((self.num_agents, self.global_state_size))
 
-    def _append(self, x: jax.Array, weights: jax.Array) -> jax.Array:
-        """(N, D) -> (N, D + R), ω appended to every row."""
-        return jnp.concatenate([x, jnp.broadcast_to(weights, (x.shape[0], self.num_weights))],
-                               axis=-1)
-
     def reset(self, key: jax.Array, params) -> tuple[jax.Array, ConditionedState]:
         k_weights, k_env = jax.random.split(key)
         if self.distribution is None:
@@ -101,25 +94,32 @@ class WeightConditioned:
         else:
             weights = self.distribution.sample(k_weights, self.num_weights)
         obs, env_state = self.env.reset(k_env, params.replace(reward_weights=weights))
-        return self._append(obs, weights), ConditionedState(env_state, weights)
+        return append_weights(obs, weights), ConditionedState(env_state, weights)
 
     def step(self, key: jax.Array, state: ConditionedState, action: jax.Array, params):
         inner = params.replace(reward_weights=state.weights)
         obs, env_state, reward, done, info = self.env.step(key, state.env_state, action, inner)
         info["reward_weights"] = state.weights
-        return (self._append(obs, state.weights), ConditionedState(env_state, state.weights),
+        return (append_weights(obs, state.weights), ConditionedState(env_state, state.weights),
                 reward, done, info)
 
     def observe(self, state: ConditionedState, params) -> jax.Array:
         inner = params.replace(reward_weights=state.weights)
-        return self._append(self.env.observe(state.env_state, inner), state.weights)
+        return append_weights(self.env.observe(state.env_state, inner), state.weights)
 
     def global_state(self, state: ConditionedState, params) -> jax.Array:
         inner = params.replace(reward_weights=state.weights)
-        return self._append(self.env.global_state(state.env_state, inner), state.weights)
+        return append_weights(self.env.global_state(state.env_state, inner), state.weights)
 
     def active(self, state: ConditionedState) -> jax.Array:
         return self.env.active(state.env_state)
+
+
+def append_weights(x: jax.Array, weights: jax.Array) -> jax.Array:
+    """(N, D) -> (N, D + R): ω (R,) appended to every row, as a conditioned actor and critic
+    read their inputs (the one place this layout is written)."""
+    return jnp.concatenate([x, jnp.broadcast_to(weights, (x.shape[0], weights.shape[-1]))],
+                           axis=-1)
 
 
 def check_weights(values, size: int, key: str = "--weights") -> tuple[np.ndarray, str | None]:

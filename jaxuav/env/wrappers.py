@@ -9,6 +9,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from jaxuav.env.wrapper import Wrapper
+
 
 @struct.dataclass
 class EpisodeStats:
@@ -32,7 +34,7 @@ class AutoResetState:
     stats: EpisodeStats
 
 
-class AutoResetWrapper:
+class AutoResetWrapper(Wrapper):
     """Wraps an env of the jaxuav contract (`jaxuav.env.protocol`); starts a new episode as
     soon as one ends.
 
@@ -48,12 +50,6 @@ class AutoResetWrapper:
           episode_metrics by name. Valid where episode_done.
     plus everything the wrapped env puts in info.
     """
-
-    def __init__(self, env):
-        self.env = env
-
-    def __getattr__(self, name):  # sizes and helpers of the wrapped env
-        return getattr(self.env, name)
 
     def reset(self, key: jax.Array, params: Any) -> tuple[jax.Array, AutoResetState]:
         obs, state = self.env.reset(key, params)

@@ -1,6 +1,13 @@
-"""Per-episode statistics of `rollout_stats` on a `UAVEnv` as means with 95% CIs."""
+"""Per-episode statistics of `rollout_stats` as means with 95% CIs, for any env of the contract.
+
+Every name comes from the env: `r_<name>` for each of its reward components, and each of its
+scalar episode metrics reduced by sum or last. An env's registry entry may add entries of its
+own (`EnvSpec.report`), e.g. the UAV world's crash causes and times to target.
+"""
 
 from __future__ import annotations
+
+from typing import Callable
 
 import numpy as np
 
@@ -12,30 +19,22 @@ def mean_ci(x: np.ndarray) -> dict:
     return {"mean": float(x.mean()), "ci95": [float(x.mean() - half), float(x.mean() + half)]}
 
 
-def summarise(stats: dict, num_uavs: int, dt: float) -> dict:
-    """Means and CIs over episodes of `rollout_stats` on a UAVEnv."""
-    arrival = np.where(stats["arrival_step"] >= 0, stats["arrival_step"] * dt, np.nan)
-    arrived_any = np.isfinite(arrival).any(-1)
-    finite_sep = np.where(np.isfinite(stats["min_separation"]), stats["min_separation"], np.nan)
-    causes = {c: stats[f"crash_{c}"] / num_uavs for c in ("ground", "obstacle", "uav")}
-    still = 1.0 - stats["arrivals"] - stats["crashes"]
-    return {
+def summarise(stats: dict, env, params, report: Callable[..., dict] | None = None) -> dict:
+    """Means and CIs over the episodes of `rollout_stats(env, ...)`; report(stats, env, params)
+    adds (or refines) env-specific entries."""
+    components = np.asarray(stats["components"])
+    out = {
         "return": mean_ci(stats["return"]),
-        "r_time": mean_ci(stats["components"][:, 0]),
-        "r_safety": mean_ci(stats["components"][:, 1]),
-        "r_coverage": mean_ci(stats["components"][:, 2]),
+        **{f"r_{name}": mean_ci(components[:, i])
+           for i, name in enumerate(env.reward_components)},
         "success_rate": mean_ci(stats["arrivals"]),
         "team_success_rate": mean_ci(stats["success"]),
         "crash_rate": mean_ci(stats["crashes"]),
-        **{f"crash_rate_{c}": mean_ci(rate) for c, rate in causes.items()},
-        "still_flying_rate": mean_ci(still),
-        "coverage": mean_ci(stats["coverage"]),
         "episode_length": mean_ci(stats["length"]),
-        "path_length_m": mean_ci(stats["path_length"].mean(-1)),
-        "time_to_target_s": mean_ci(np.nanmean(arrival[arrived_any], -1))
-        if arrived_any.any() else None,
-        "geofence_contacts": mean_ci(stats["fence_contacts"]),
-        "min_separation_m": float(np.nanmin(finite_sep)) if np.isfinite(finite_sep).any()
-        else None,
+        **{name: mean_ci(stats[name]) for name, m in env.episode_metrics.items()
+           if m.shape == () and m.reduce in ("sum", "last")},
         "episodes": int(len(stats["return"])),
     }
+    if report is not None:
+        out.update(report(stats, env, params))
+    return out

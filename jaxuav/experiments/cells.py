@@ -16,15 +16,14 @@ import jax
 import numpy as np
 
 from jaxuav import config as jconfig
-from jaxuav import rundir
+from jaxuav import registry, rundir
 from jaxuav.baselines import random_policy, reference_policy
 from jaxuav.evaluation import rollout_stats
 from jaxuav.evaluation.summary import summarise
 from jaxuav.experiments.grid import Cell, differences
+from jaxuav.host.compiled import CompileCache
+from jaxuav.host.session import run
 from jaxuav.policy import Policy
-from jaxuav.registry import config_defaults, make_env
-from jaxuav.runner import run
-from jaxuav.safety import Shielded
 
 EVAL_SEED = 1000
 POLICY_FILE = "policy.msgpack"  # a training cell's final policy, beside its record
@@ -45,19 +44,21 @@ def current_spec(spec: dict) -> dict:
             for k, v in spec.items()}
 
 
+# Cell names say "env.scenario" for the env id: the committed cells were named so before ids.
+NAME_ALIASES = {"env.id": "env.scenario"}
+
+
 def changed_keys(config: jconfig.Config, base: jconfig.Config) -> dict:
-    """{dotted key: value} where `config` differs from `base`, the seed left out, and the
-    values a changed env.scenario implies left out too (its name says them)."""
+    """{dotted key: value} where `config` differs from `base`, the seed left out. An env id
+    implies its own keyword arguments and params, which a config does not repeat."""
     def flat(c):
-        tree = jconfig._flatten(c.to_dict())
+        tree = jconfig.flatten(c.to_dict())
         params = tree.pop("env.params")
+        tree = {NAME_ALIASES.get(k, k): v for k, v in tree.items()}
         return {**tree, **{f"env.{k}": v for k, v in params.items()}}
 
     a, b = flat(config), flat(base)
-    implied = config_defaults(config.env.scenario) if a["env.scenario"] != b["env.scenario"] \
-        else {}
-    return {k: v for k, v in sorted(a.items())
-            if k != "seed" and b.get(k) != v and implied.get(k, object()) != v}
+    return {k: v for k, v in sorted(a.items()) if k != "seed" and b.get(k) != v}
 
 
 def train_cell(base: jconfig.Config, overrides: list[str], seed: int, episodes: int) -> Cell:
@@ -68,7 +69,7 @@ def train_cell(base: jconfig.Config, overrides: list[str], seed: int, episodes: 
     config = jconfig.override(base, [*overrides, f"seed={seed}"])
     changed = changed_keys(config, base)
     name = ",".join(f"{k}={_short(v)}" for k, v in changed.items()) or "base"
-    cost = config.total_timesteps * (config.env.num_uavs + 4) / 8  # UAV-steps, plus overhead
+    cost = config.total_timesteps * (num_agents(config) + 4) / 8  # UAV-steps, plus overhead
     spec = {"kind": "train", "config": config.to_dict(), "episodes": episodes,
             "eval_seed": EVAL_SEED}
     return Cell(f"{name}-s{seed}", spec, _train_and_evaluate, cost / 1e6, (POLICY_FILE,))
@@ -88,7 +89,8 @@ def _train_and_evaluate(spec: dict, cell_dir: Path) -> dict:
         if diff:
             raise CellFailed(f"{run_dir}: an interrupted run with another config "
                              f"({'; '.join(diff[:5])}); remove it to redo the cell")
-    code = run(config, run_dir, resume=resume, progress=False, learning_curve=False)
+    code = run(config, run_dir, resume=resume, progress=False, learning_curve=False,
+               cache=COMPILED)
     if code != 0:
         raise CellFailed(f"{run_dir}: training exited with code {code}; rerun to resume it")
     rows = rundir.read_metrics(run_dir / rundir.METRICS)
@@ -108,6 +110,14 @@ def _train_and_evaluate(spec: dict, cell_dir: Path) -> dict:
     }
 
 
+def num_agents(config: jconfig.Config) -> int:
+    return registry.make_env(config).num_agents
+
+
+# The grid's compiled programs: the seeds of a cell family share them (see CompileCache).
+COMPILED = CompileCache()
+
+
 def fly_cell(trained: Cell, scene: str, shielded: bool, episodes: int) -> Cell:
     """Fly the frozen policy of training cell `trained` on `scene` (through the safety filter
     if `shielded`); its result is the evaluation summary."""
@@ -118,11 +128,17 @@ def fly_cell(trained: Cell, scene: str, shielded: bool, episodes: int) -> Cell:
                 _fly, 0.02 * episodes / 1000)
 
 
-@functools.lru_cache(maxsize=16)
 def frozen_policy(trained_dir: Path) -> Policy:
-    """The final policy of a finished training cell, loaded once per process (it flies on
-    every scene)."""
-    return Policy.from_file(trained_dir / POLICY_FILE)
+    """The final policy of a finished training cell (it flies on every scene); read once per
+    process while the file is unchanged (a rewritten file is read again)."""
+    path = trained_dir / POLICY_FILE
+    stat = path.stat()
+    return _read_policy(path, stat.st_mtime_ns, stat.st_size)
+
+
+@functools.lru_cache(maxsize=16)
+def _read_policy(path: Path, mtime_ns: int, size: int) -> Policy:
+    return Policy.from_file(path)
 
 
 def _fly(spec: dict, cell_dir: Path) -> dict:
@@ -139,7 +155,7 @@ def baseline_cell(kind: str, base: jconfig.Config, scene: str, episodes: int,
     spec = {"kind": "baseline", "planner": kind, "config": config.to_dict(), "scene": scene,
             "shielded": shielded, "episodes": episodes, "eval_seed": EVAL_SEED,
             **({"pso": asdict(pso_config)} if kind == "pso" else {})}
-    n = config.env.num_uavs
+    n = num_agents(config)
     cost = (0.5 * n / 4 if kind == "pso" else 0.02) * episodes / 1000
     return Cell(f"{kind}{'-filtered' if shielded else ''}-on-{scene}-n{n}", spec, _baseline,
                 cost)
@@ -157,10 +173,12 @@ def _baseline(spec: dict, cell_dir: Path) -> dict:
 
 
 def scene_overrides(scene: str) -> list[str]:
-    """Overrides that fly a config on the named scenario (its shapes and params as well:
-    a config's own env.* values would otherwise override the scenario's)."""
-    return [f"env.scenario={scene}", *(f"{k}={json.dumps(v)}" for k, v in
-                                       config_defaults(scene).items())]
+    """Overrides that fly a config on the named scenario: its id, and the keyword arguments
+    and params the id sets (a config's own values for them would otherwise stay)."""
+    spec = registry.spec(scene)
+    values = {**spec.kwargs, **{k: list(v) if isinstance(v, tuple) else v
+                                for k, v in spec.params.items()}}
+    return [f"env.id={scene}", *(f"env.{k}={json.dumps(v)}" for k, v in values.items())]
 
 
 def fly_policy(policy: Policy, scene: str | None, episodes: int, eval_seed: int,
@@ -169,13 +187,13 @@ def fly_policy(policy: Policy, scene: str | None, episodes: int, eval_seed: int,
     the scene it was trained on), bare or through the safety filter."""
     config = policy.config if scene is None else jconfig.override(
         policy.config, scene_overrides(scene) + _keep_size(policy.config))
-    env = make_env(config)
+    env, params = registry.make_from(config.env)
     omega = policy.weights()
-    params = policy.env_params_for(config.env_params(), omega)
+    params = policy.env_params_for(params, omega)
     flown = policy.shielded_env(env) if shielded else env
     stats = rollout_stats(flown, policy.rollout_fn(True, omega), jax.random.key(eval_seed),
                           episodes, params, init_carry=policy.init_hidden(env.num_agents))
-    return summarise(stats, env.num_agents, float(params.dt))
+    return summarise(stats, flown, params, registry.spec(config.env.id).report)
 
 
 def _keep_size(config: jconfig.Config) -> list[str]:
@@ -187,16 +205,21 @@ def fly_baseline(kind: str, config: jconfig.Config, episodes: int, eval_seed: in
                  shielded: bool = False, pso_config=None) -> dict:
     """Summary of a non-learning planner (reference, pso, random) flying `config`'s env, the
     reference optionally through the safety filter (with the config's filter settings)."""
-    env, params = make_env(config), config.env_params()
+    env, params = registry.make_from(config.env)
     key = jax.random.key(eval_seed)
+    flown = env
     if kind == "pso":
-        from jaxuav.baselines.pso import pso_rollout_stats
+        from jaxuav.baselines.pso import pso_policy
 
-        stats = pso_rollout_stats(env, params, key, episodes, pso_config)
+        # The same episodes (reset keys, gusts) as any other policy flown with this key.
+        fn, carry = pso_policy(env, params, pso_config)
+        stats = rollout_stats(env, fn, key, episodes, params, carry, with_state=True)
     else:
         fn = reference_policy(env, params) if kind == "reference" else \
             random_policy(env.action_size)
-        flown = Shielded(env, config.shield_params()) if shielded else env
+        if shielded:
+            shield = registry.shield_of(config.env.id)
+            flown = shield.wrap(env, shield.settings(config.safety.settings()))
         stats = rollout_stats(flown, fn, key, episodes, params)
-    return summarise({k: np.asarray(v) for k, v in stats.items()}, env.num_agents,
-                     float(params.dt))
+    return summarise({k: np.asarray(v) for k, v in stats.items()}, flown, params,
+                     registry.spec(config.env.id).report)

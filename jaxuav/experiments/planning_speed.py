@@ -31,7 +31,7 @@ from jaxuav.experiments.cells import EVAL_SEED, baseline_cell, fly_cell, frozen_
 from jaxuav.experiments.ctde import CTDEvsIndependent
 from jaxuav.experiments.experiment import Experiment, missing
 from jaxuav.experiments.grid import Cell
-from jaxuav.registry import make_env
+from jaxuav.registry import make_from, make_env
 
 QUALITY = (("return", "return", "+.3f"), ("success_rate", "at target", ".1%"),
            ("crash_rate", "crashed", ".2%"), ("coverage", "coverage", ".1%"))
@@ -71,7 +71,7 @@ def _pso_latency(spec: dict, cell_dir: Path) -> dict:
     from jaxuav.baselines.pso import PSOConfig, plan
 
     config = jconfig.from_dict(spec["config"])
-    env, params = make_env(config), config.env_params()
+    env, params = make_from(config.env)
     _, state = jax.jit(env.reset)(jax.random.key(EVAL_SEED), params)
     pso = PSOConfig(**spec["pso"])
     keys = iter(jax.random.split(jax.random.key(1), spec["calls"] + 64))

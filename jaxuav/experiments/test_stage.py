@@ -15,7 +15,7 @@ from __future__ import annotations
 from dataclasses import asdict
 
 from jaxuav.experiments import report as rp
-from jaxuav.experiments.cells import EVAL_SEED, baseline_cell, fly_cell
+from jaxuav.experiments.cells import EVAL_SEED, baseline_cell, fly_cell, num_agents
 from jaxuav.experiments.ctde import CTDEvsIndependent
 from jaxuav.experiments.experiment import Context, Experiment, missing
 from jaxuav.experiments.rnn import RNNPlacement
@@ -32,7 +32,7 @@ class TestStage(Experiment):
 
     def policy_groups(self, ctx: Context, records: dict) -> dict[str, list]:
         """{label: training cells}, from the other experiments (shared cells)."""
-        n = ctx.base().env.num_uavs
+        n = num_agents(ctx.base())
         ctde = CTDEvsIndependent().groups(ctx)
         rnn = RNNPlacement()
         lstm = rnn.lstm_groups(ctx)
@@ -104,7 +104,7 @@ class TestStage(Experiment):
                      f"evaluation key {EVAL_SEED}. 'all seeds': mean and 95% t-interval over "
                      "training seeds; a single policy (best seed, planners): 95% interval "
                      "over episodes. Every policy was trained on UAV-v0 with "
-                     f"{ctx.base().env.num_uavs} UAVs.\n")
+                     f"{num_agents(ctx.base())} UAVs.\n")
         rp.plot_bars(bars, [("return", "return"), ("success_rate", "UAVs at target"),
                             ("crash_rate", "UAVs crashed"), ("coverage", "ground covered")],
                      ctx.report_dir / "test-stage.png", "Test stage: all policies, all scenes")

@@ -1,4 +1,5 @@
-"""The MAPPO agent: networks built from a config, and the calls shared by rollout and update.
+"""The MAPPO agent: networks built from the network section, and the calls shared by rollout
+and update.
 
 Agents are an axis: observations are (T, E, N, obs_size). The actor runs on every UAV of every
 env as a batch of E N sequences with shared parameters. The centralised critic (CTDE) reads the
@@ -15,8 +16,8 @@ import distrax
 import jax
 import jax.numpy as jnp
 
-from jaxuav.config import Config
-from jaxuav.networks import Actor, Critic, initial_hidden
+from jaxuav.config import NetworkConfig
+from jaxuav.networks import Actor, ActorSpec, Critic, initial_hidden
 
 
 class Agent(NamedTuple):
@@ -82,17 +83,28 @@ def _reshape_dist(dist: Any, lead: tuple) -> distrax.MultivariateNormalDiag:
     return distrax.MultivariateNormalDiag(mean, scale)
 
 
-def make_agent(config: Config, num_agents: int, action_size: int, num_rewards: int = 1
+def actor_spec(network: NetworkConfig, obs_size: int, action_size: int, num_weights: int = 0
+               ) -> ActorSpec:
+    """The actor of `network` for observations of obs_size (+ num_weights entries of ω)."""
+    return ActorSpec(obs_size=obs_size, action_size=action_size,
+                     cell=network.cell if network.rnn in ("both", "actor") else None,
+                     fc_size=network.fc_size, rnn_size=network.rnn_size,
+                     activation=network.activation, init_log_std=network.init_log_std,
+                     num_weights=num_weights)
+
+
+def make_agent(network: NetworkConfig, num_agents: int, action_size: int, num_values: int = 0
                ) -> Agent:
-    """The networks of `config` for an env with `num_agents` agents of `action_size` actions
-    and `num_rewards` reward components (the vector critic's outputs)."""
-    actor_cell = config.cell if config.rnn in ("both", "actor") else None
-    critic_cell = config.cell if config.rnn in ("both", "critic") else None
-    num_values = num_rewards if config.vector_critic else 0
-    common = dict(fc_size=config.fc_size, rnn_size=config.rnn_size, activation=config.activation)
+    """The networks of `network` for an env with `num_agents` agents of `action_size` actions;
+    num_values: 0 for a scalar critic, else one value per reward component."""
+    actor_cell = network.cell if network.rnn in ("both", "actor") else None
+    critic_cell = network.cell if network.rnn in ("both", "critic") else None
+    common = dict(fc_size=network.fc_size, rnn_size=network.rnn_size,
+                  activation=network.activation)
     return Agent(
-        actor=Actor(action_size=action_size, cell=actor_cell, init_log_std=config.init_log_std, **common),
+        actor=Actor(action_size=action_size, cell=actor_cell,
+                    init_log_std=network.init_log_std, **common),
         critic=Critic(cell=critic_cell, num_values=num_values, **common),
-        actor_cell=actor_cell, critic_cell=critic_cell, rnn_size=config.rnn_size,
-        centralised=config.critic == "centralised", num_agents=num_agents,
+        actor_cell=actor_cell, critic_cell=critic_cell, rnn_size=network.rnn_size,
+        centralised=network.critic == "centralised", num_agents=num_agents,
         num_values=num_values)

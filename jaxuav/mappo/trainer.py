@@ -17,13 +17,14 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
+from jaxuav import registry
 from jaxuav.config import Config, ConfigError
-from jaxuav.env import AutoResetWrapper, UAVEnv
+from jaxuav.env import AutoResetWrapper
 from jaxuav.env.conditioning import WeightConditioned, WeightDistribution
-from jaxuav.mappo.agent import Agent, make_agent
+from jaxuav.mappo.agent import Agent, actor_spec, make_agent
 from jaxuav.mappo.rollout import EnvCarry, rollout
 from jaxuav.mappo.update import make_batch, ppo_update
-from jaxuav.registry import make_env
+from jaxuav.networks import ActorSpec
 
 
 @struct.dataclass
@@ -50,40 +51,68 @@ def make_optimizer(config: Config) -> optax.GradientTransformation:
 
 
 class Trainer:
-    """The pure pieces of training for one seed: init, one update, a chunk of updates."""
+    """MAPPO (CTDE, or independent with critic="local"): the pure pieces of training for one
+    seed: init, one update, a chunk of updates; and the actor it trains (`actor_spec`,
+    `actor_params`). It is the first implementation of the algorithm seam
+    (`jaxuav.algorithms.Algorithm`)."""
+
+    loss_keys = ("actor_loss", "value_loss", "entropy", "approx_kl", "grad_norm")
+    actor_path = "params.actor"  # where the actor's parameters lie in the training state
 
     def __init__(self, config: Config, env=None, env_params=None):
-        """env: any env of the contract in `jaxuav.env.protocol` (default: the config's UAV
-        scenario, with its params); env_params: its params (default: env.default_params).
-        With an env of your own, the config's `env.*` keys are not used. With
-        `shield="train"` the env is wrapped in `jaxuav.safety.Shielded`: the policy's sampled
-        action (stored with its log-probability) is what the filter corrects, so the filter is
-        part of the environment PPO learns in and the PPO ratio stays exact. With
-        `weights="conditioned"` it is wrapped in `WeightConditioned`: every episode draws its
-        own reward weights, which the agents observe."""
+        """env: any env of the contract in `jaxuav.env.protocol` (default: the config's
+        registered env, `env.id`, with its params); env_params: its params (default:
+        env.default_params). With an env of your own, the config's `env.*` keys are not used.
+        With `shield="train"` the env is wrapped in its safety filter (`EnvSpec.shield`): the
+        policy's sampled action (stored with its log-probability) is what the filter corrects,
+        so the filter is part of the environment PPO learns in and the PPO ratio stays exact.
+        With `weights="conditioned"` it is wrapped in `WeightConditioned`: every episode draws
+        its own reward weights, which the agents observe."""
         self.config = config
         if env is None:
-            env, env_params = make_env(config), config.env_params()
+            env, env_params = registry.make_env(config), config.env_params()
         elif config.env.params:
             raise ConfigError([f"env.{k}: set in the config, but an env of your own was passed; "
                                f"pass its params as env_params instead"
                                for k in config.env.params])
+        self.obs_size = env.obs_size  # what the env observes, before any ω
         if config.shield == "train":  # the filter is part of the env the policy learns in
-            from jaxuav.safety import Shielded
-
-            if not isinstance(env, UAVEnv):
-                raise ConfigError([f"shield: 'train' filters UAVEnv actions; "
-                                   f"{type(env).__name__} is not one"])
-            env = Shielded(env, config.shield_params())
+            shield = registry.shield_of(config.env.id)
+            if shield is None:
+                raise ConfigError([f"shield: 'train' needs a safety filter, and none fits "
+                                   f"{config.env.id}"])
+            env = shield.wrap(env, shield.settings(config.safety.settings()))
         if config.weights == "conditioned":
             env = WeightConditioned(env, weight_distribution(config))
         self.raw_env = env  # what the agents see: the env before auto-reset
         self.env = AutoResetWrapper(env)
         self.env_params = env.default_params if env_params is None else env_params
-        self.agent: Agent = make_agent(config, env.num_agents, env.action_size,
-                                       len(env.reward_components))
+        num_rewards = len(env.reward_components)
+        self.agent: Agent = make_agent(config.network, env.num_agents, env.action_size,
+                                       num_rewards if config.vector_critic else 0)
+        self.num_weights = num_rewards if config.weights == "conditioned" else 0
         self.optimizer = make_optimizer(config)
         self.critic_size = env.global_state_size if self.agent.centralised else env.obs_size
+
+    def actor_spec(self) -> ActorSpec:
+        """The actor this trainer trains (what a policy file or `Policy` rebuilds)."""
+        return actor_spec(self.config.network, self.obs_size, self.raw_env.action_size,
+                          self.num_weights)
+
+    @staticmethod
+    def actor_params(state: "RunnerState") -> dict:
+        """The actor's parameters in a training state."""
+        return state.params["actor"]
+
+    def actor_template(self) -> Any:
+        """Shapes of the actor's parameters of every seed, (seeds, ...), for restoring them
+        alone from a checkpoint (tracing the whole init would trace the env)."""
+        return jax.eval_shape(jax.vmap(self.init_params), seed_keys(self.config))["actor"]
+
+    def describe(self) -> str:
+        c = self.config
+        return (f"MAPPO, critic={c.critic}, rnn={c.rnn}/{c.cell}, "
+                f"{'weights conditioned' if c.weights == 'conditioned' else 'fixed weights'}")
 
     def init_params(self, key: jax.Array) -> dict:
         """Fresh {"actor", "critic"} parameters for this config's env."""
@@ -109,9 +138,10 @@ class Trainer:
         key, k_roll, k_upd = jax.random.split(state.key, 3)
         carry, tr, last_value = rollout(self.agent, self.env, state.params, self.env_params,
                                         state.env, k_roll, c.num_steps)
-        batch = make_batch(tr, last_value, c, self.advantage_weights(tr))
+        batch = make_batch(tr, last_value, c.ppo, self.advantage_weights(tr))
         params, opt_state, stats = ppo_update(self.agent, self.optimizer, state.params,
-                                              state.opt_state, batch, k_upd, c)
+                                              state.opt_state, batch, k_upd, c.ppo,
+                                              c.sequence_length)
         metrics = rollout_metrics(tr.info, self.raw_env)
         metrics.update({k: v.mean() for k, v in stats.items()
                         if k != "ratio_max_deviation"})

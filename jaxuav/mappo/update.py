@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from jaxuav.config import Config
+from jaxuav.config import PPOConfig
 from jaxuav.mappo.agent import Agent
 from jaxuav.mappo.gae import compute_gae
 from jaxuav.mappo.losses import actor_loss, critic_loss
@@ -40,7 +40,7 @@ def to_sequences(batch: Batch, length: int) -> Batch:
     return jax.tree.map(cut, batch)
 
 
-def make_batch(tr: Transition, last_value: jax.Array, config: Config,
+def make_batch(tr: Transition, last_value: jax.Array, config: PPOConfig,
                weights: jax.Array | None = None) -> Batch:
     """GAE over the rollout; truncated steps bootstrap from V(final observation).
 
@@ -83,7 +83,7 @@ def _expand(x: jax.Array, ndim: int) -> jax.Array:
     return x.reshape(x.shape + (1,) * (ndim - x.ndim))
 
 
-def loss_fn(params: dict, agent: Agent, batch: Batch, config: Config):
+def loss_fn(params: dict, agent: Agent, batch: Batch, config: PPOConfig):
     """Total loss of one minibatch of M sequences (leading axes (L, M)), each re-run through
     the recurrent layers from the hidden state stored at its first step."""
     tr = batch.tr
@@ -102,11 +102,12 @@ def loss_fn(params: dict, agent: Agent, batch: Batch, config: Config):
 
 
 def ppo_update(agent: Agent, optimizer: optax.GradientTransformation, params: dict,
-               opt_state, batch: Batch, key: jax.Array, config: Config):
-    """Epochs x minibatches over the batch (T, E) cut into `config.num_sequences` sequences of
-    `config.sequence_length` steps; each minibatch is a random subset of whole sequences.
+               opt_state, batch: Batch, key: jax.Array, config: PPOConfig,
+               sequence_length: int):
+    """Epochs x minibatches over the batch (T, E) cut into sequences of `sequence_length`
+    steps; each minibatch is a random subset of whole sequences.
     Returns params, opt_state and per-minibatch statistics of shape (epochs, minibatches)."""
-    batch = to_sequences(batch, config.sequence_length)
+    batch = to_sequences(batch, sequence_length)
     num_seq = batch.tr.reward.shape[1]
     per_mb = num_seq // config.num_minibatches
     grad_fn = jax.value_and_grad(loss_fn, has_aux=True)

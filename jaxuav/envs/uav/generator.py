@@ -15,7 +15,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from jaxuav.env.types import EnvParams, EnvState
+from jaxuav.envs.uav.types import EnvParams, EnvState
 
 
 def _lanes(u: jax.Array, params: EnvParams) -> jax.Array:

@@ -7,7 +7,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxuav.env.types import EnvParams
+from jaxuav.envs.uav.types import EnvParams
 
 
 class Sanitised(NamedTuple):

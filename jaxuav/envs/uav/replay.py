@@ -1,7 +1,7 @@
 """An interactive 3D replay of evaluated episodes: one self-contained HTML page (plotly).
 
 `write_replay_html` takes the (traj, final_state) pairs returned by
-`jaxuav.evaluation.rollout_episode`, like `jaxuav.plotting.plot_episode`, and writes a page that
+`jaxuav.evaluation.rollout_episode`, like `jaxuav.envs.uav.viewer.plot_episode`, and writes a page that
 opens offline (plotly.js is embedded): a dropdown picks the episode, a slider (or Play) moves
 every UAV's marker along its path step by step. plotly is imported inside the functions, so the
 package imports without it.
@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxuav.env.types import EnvParams, EnvState
-from jaxuav.plotting import OVERFLY_ROOM
+from jaxuav.envs.uav.types import EnvParams, EnvState
+from jaxuav.envs.uav.viewer import OVERFLY_ROOM
 
 CYLINDER_SIDES = 24  # facets of an obstacle's mesh
 RING_POINTS = 30  # points of a target's arrival-radius circle

@@ -7,10 +7,10 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from jaxuav.env import coverage, dynamics, reward, scenario, sensing
-from jaxuav.env.obs_layout import ObsLayout
+from jaxuav.envs.uav import coverage, dynamics, generator, reward, sensing
+from jaxuav.envs.uav.obs_layout import ObsLayout
 from jaxuav.env.protocol import ArraySpec, EpisodeMetric
-from jaxuav.env.types import EnvParams, EnvState
+from jaxuav.envs.uav.types import EnvParams, EnvState
 
 # Per-episode statistics the auto-reset wrapper keeps (see EpisodeMetric); the logged ones are
 # also columns of metrics.jsonl.
@@ -120,12 +120,14 @@ class UAVEnv:
     def __init__(self, num_uavs: int = 4, num_obstacles: int = 8, grid_size: int = 20,
                  num_neighbours: int = 3, num_obstacles_observed: int = 3, patch_half: int = 2,
                  num_rays: int = 16):
-        for name, value, low in [("num_uavs", num_uavs, 1), ("num_obstacles", num_obstacles, 0),
-                                 ("grid_size", grid_size, 1), ("num_neighbours", num_neighbours, 0),
-                                 ("num_obstacles_observed", num_obstacles_observed, 0),
-                                 ("patch_half", patch_half, 0), ("num_rays", num_rays, 0)]:
-            if not isinstance(value, int) or isinstance(value, bool) or value < low:
-                raise ValueError(f"UAVEnv: {name} must be an int >= {low}, got {value!r}")
+        problems = [f"{name}: must be an integer >= {low}, got {value!r}" for name, value, low in [
+            ("num_uavs", num_uavs, 1), ("num_obstacles", num_obstacles, 0),
+            ("grid_size", grid_size, 1), ("num_neighbours", num_neighbours, 0),
+            ("num_obstacles_observed", num_obstacles_observed, 0),
+            ("patch_half", patch_half, 0), ("num_rays", num_rays, 0)]
+            if not isinstance(value, int) or isinstance(value, bool) or value < low]
+        if problems:  # one per line, each naming its argument
+            raise ValueError("\n".join(problems))
         self.num_uavs = num_uavs
         self.num_obstacles = num_obstacles
         self.grid_size = grid_size
@@ -196,20 +198,39 @@ class UAVEnv:
         return state.flying
 
     def check_params(self, params: EnvParams) -> list[str]:
-        """Problems (human-readable) with params for this env's shapes; empty if none."""
+        """Problems with params for this env's shapes, each "field: ..."; empty if none."""
         problems = []
+
+        def need(ok, message: str):
+            if not ok:
+                problems.append(message)
+
+        need(int(params.max_steps) >= 1,
+             f"max_steps: episode length must be >= 1, got {params.max_steps}")
+        w = [float(x) for x in jnp.ravel(params.reward_weights)]
+        need(len(w) == len(self.reward_components),
+             f"reward_weights: expected a list of {len(self.reward_components)} numbers, "
+             f"got {w}")
+        need(all(x >= 0 for x in w) and any(x > 0 for x in w),
+             f"reward_weights: (alpha, beta, gamma) must be >= 0 and not all zero, got {w}")
+        for key in ("dt", "arena_size", "ceiling", "max_accel", "max_speed_h", "max_speed_v",
+                    "sensing_radius", "arrival_radius", "collision_distance", "safe_distance"):
+            need(float(getattr(params, key)) > 0,
+                 f"{key}: must be > 0, got {float(getattr(params, key)):g}")
+        need(float(params.wind_std) >= 0, f"wind_std: must be >= 0, got {params.wind_std}")
         starts_in = float(params.start_x[1]) >= float(params.obstacle_x[0]) - float(
             params.obstacle_radius[1]) - float(params.uav_radius)
         targets_in = float(params.target_x[0]) <= float(params.obstacle_x[1]) + float(
             params.obstacle_radius[1]) + float(params.uav_radius)
         if self.num_obstacles and (starts_in or targets_in):
-            problems.append("start_x / target_x bands overlap the obstacle band (obstacle_x "
-                            "widened by obstacle_radius): scenarios would not be valid")
+            problems.append("start_x, target_x: the start and target bands overlap the obstacle "
+                            "band (obstacle_x widened by obstacle_radius): scenarios would not "
+                            "be valid")
         return problems
 
     # ------------------------------------------------------------------------------------ api
     def reset(self, key: jax.Array, params: EnvParams) -> tuple[jax.Array, EnvState]:
-        state = scenario.generate(key, params, self.num_uavs, self.num_obstacles, self.grid_size)
+        state = generator.generate(key, params, self.num_uavs, self.num_obstacles, self.grid_size)
         # The ground under the base is seen before take-off: it is covered, not paid for.
         covered, _ = coverage.update(state.covered, state.pos, jnp.ones(self.num_uavs, bool),
                                      params)
@@ -244,7 +265,7 @@ class UAVEnv:
         closest = dynamics.closest_approach(rel0, rel1)  # (N, N)
         both = flying[:, None] & flying[None, :] & ~jnp.eye(n, dtype=bool)
         crash_uav = jnp.any(both & (closest < params.collision_distance), axis=-1)
-        gap = scenario.obstacle_clearance(state.pos, pos, state.obstacles, params.uav_radius)
+        gap = generator.obstacle_clearance(state.pos, pos, state.obstacles, params.uav_radius)
         crash_obstacle = jnp.any(gap < 0.0, axis=-1)
         crash_ground = motion.below_ground
         crashed_now = flying & (crash_ground | crash_obstacle | crash_uav)

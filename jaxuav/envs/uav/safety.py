@@ -45,12 +45,13 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxuav.baselines.reference import decode_obs
-from jaxuav.env import sensing
-from jaxuav.env.dynamics import sanitise_action
-from jaxuav.env.obs_layout import ObsLayout
+from jaxuav.envs.uav.obs_layout import decode_obs
+from jaxuav.envs.uav import sensing
+from jaxuav.envs.uav.dynamics import sanitise_action
+from jaxuav.envs.uav.obs_layout import ObsLayout
 from jaxuav.env.protocol import EpisodeMetric
-from jaxuav.env.types import EnvParams
+from jaxuav.env.wrapper import Wrapper
+from jaxuav.envs.uav.types import EnvParams
 
 CAUSES = ("ground", "ceiling", "obstacle", "top", "ray", "uav")
 
@@ -205,7 +206,7 @@ class ShieldedState:
         return getattr(self.env_state, name)
 
 
-class Shielded:
+class Shielded(Wrapper):
     """`UAVEnv` whose actions pass through
     `safety_filter` first. The observation is kept in the state, so filtering costs no second
     observation. Adds episode metrics: shield_steps (UAV-steps the filter changed),
@@ -216,9 +217,6 @@ class Shielded:
         self.env, self.shield = env, shield
         self.layout = ObsLayout(env.num_neighbours, env.num_obstacles_observed, env.patch_half,
                                 env.num_rays)
-
-    def __getattr__(self, name):
-        return getattr(self.env, name)
 
     def __eq__(self, other):
         return type(other) is type(self) and (other.env, other.shield) == (self.env, self.shield)
@@ -262,3 +260,32 @@ class Shielded:
 
     def active(self, state: ShieldedState):
         return self.env.active(state.env_state)
+
+
+class UAVShield:
+    """This filter as the registry names it for the UAV world (`EnvSpec.shield`)."""
+
+    @staticmethod
+    def settings(values: dict) -> ShieldParams:
+        """ShieldParams of a config's shield settings ({"braking": ..., ...})."""
+        return ShieldParams(**values)
+
+    @staticmethod
+    def problems(settings: ShieldParams, params: EnvParams) -> list[str]:
+        return settings.problems(params)
+
+    @staticmethod
+    def wrap(env, settings: ShieldParams) -> "Shielded":
+        return Shielded(env, settings)
+
+    @staticmethod
+    def apply(env, params: EnvParams, settings: ShieldParams, obs: jax.Array,
+              action: jax.Array) -> jax.Array:
+        """One step's actions (N, 3) through the filter, from the observations (N, O)."""
+        layout = getattr(env, "unwrapped", env).obs_layout
+        return safety_filter(obs, action, params, settings, layout)[0]
+
+    rates = staticmethod(shield_rates)
+
+
+UAV_SHIELD = UAVShield()

@@ -22,25 +22,27 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxuav import pareto, rundir
+from jaxuav import pareto, registry, rundir
 from jaxuav.env.conditioning import check_weights
 from jaxuav.evaluation.rollouts import rollout_stats
 from jaxuav.evaluation.summary import summarise
-from jaxuav.registry import make_env
+from jaxuav.policy import Policy
 
-OBJECTIVES = ("time", "safety", "coverage")
+# Entries of an env's report that a front's points keep besides the objectives, where present.
+HEADLINES = ("return", "success_rate", "crash_rate", "coverage", "time_to_target_s")
 
 
-def parse_grid(text: str | int) -> np.ndarray:
-    """`--weights-grid`: K (points per simplex edge) or 'a,b,c;d,e,f' -> (P, 3) weights."""
+def parse_grid(text: str | int, size: int) -> np.ndarray:
+    """`--weights-grid`: K (points per simplex edge) or 'a,b,c;d,e,f' -> (P, size) weights,
+    size the env's number of reward components."""
     text = str(text).strip()
     if text.isdigit():
-        return pareto.simplex_grid(int(text), len(OBJECTIVES))
+        return pareto.simplex_grid(int(text), size)
     rows = [r for r in text.split(";") if r.strip()]
     if not rows or not all("," in r for r in rows):
         raise ValueError(f"--weights-grid: expected K (points per simplex edge, an integer "
                          f">= 2) or weight vectors 'a,b,c;d,e,f', got {text!r}")
-    return np.stack([check_weights(r, len(OBJECTIVES), "--weights-grid")[0] for r in rows])
+    return np.stack([check_weights(r, size, "--weights-grid")[0] for r in rows])
 
 
 def fly(policy, env, params, grid: np.ndarray, key: jax.Array, episodes: int) -> list[dict]:
@@ -48,18 +50,19 @@ def fly(policy, env, params, grid: np.ndarray, key: jax.Array, episodes: int) ->
     per ω with its objectives (R,) and the evaluation summary. A fixed-weight policy is flown
     at its own ω (give a grid of that one vector)."""
     hidden = policy.init_hidden(env.num_agents)
+    objectives = env.reward_components
+    report = registry.spec(policy.config.env.id).report
     points = []
     for w in grid:
         w = policy.weights(jnp.asarray(w, jnp.float32) if policy.conditioned else w)
         stats = rollout_stats(env, policy.rollout_fn(True, w), key, episodes,
                               policy.env_params_for(params, w), init_carry=hidden)
-        summary = summarise(stats, env.num_agents, float(params.dt))
+        summary = summarise(stats, env, params, report)
         weights = np.asarray(w, np.float64)
         points.append({"weights": (weights / weights.sum()).tolist(),
-                       "objectives": [summary[f"r_{o}"]["mean"] for o in OBJECTIVES],
-                       **{k: summary[k] for k in (*(f"r_{o}" for o in OBJECTIVES), "return",
-                                                  "success_rate", "crash_rate", "coverage",
-                                                  "time_to_target_s")}})
+                       "objectives": [summary[f"r_{o}"]["mean"] for o in objectives],
+                       **{k: summary[k] for k in (*(f"r_{o}" for o in objectives), *HEADLINES)
+                          if k in summary}})
     return points
 
 
@@ -83,20 +86,22 @@ def measures(sets: dict[str, list[dict]], grid: np.ndarray,
                                     "margin": norm.margin}}
 
 
-def evaluate_front(run_dir, grid: np.ndarray, episodes: int = 1000, seed: int = 1000,
-                   compare: list = (), out: str | Path | None = None, step: int | None = None,
-                   seed_index: int = 0) -> dict:
-    """Fly a conditioned run at every ω of `grid`, and each run of `compare` at its own
-    weights (a fixed run) or at the grid (a conditioned one), on the same scenarios; write
-    front.json, front.md and the figures to `out` (default RUN_DIR/eval/pareto)."""
-    from jaxuav.policy import Policy
-
+def evaluate_front(run_dir, grid: np.ndarray | str | int, episodes: int = 1000,
+                   seed: int = 1000, compare: list = (), out: str | Path | None = None,
+                   step: int | None = None, seed_index: int = 0) -> dict:
+    """Fly a conditioned run at every ω of `grid` ((P, R) weights, or the text of
+    `--weights-grid`), and each run of `compare` at its own weights (a fixed run) or at the
+    grid (a conditioned one), on the same scenarios; write front.json, front.md and the
+    figures to `out` (default RUN_DIR/eval/pareto)."""
     policy = Policy.load(run_dir, seed_index, step)
     if not policy.conditioned:
         raise ValueError(f"--weights-grid: {run_dir} was trained with fixed weights, so it has "
                          f"one point; pass a weights=conditioned run, and this one with "
                          f"--compare")
-    env, params = make_env(policy.config), policy.config.env_params()
+    env, params = registry.make_from(policy.config.env)
+    objectives = env.reward_components
+    if not isinstance(grid, np.ndarray):
+        grid = parse_grid(grid, len(objectives))
     key = jax.random.key(seed)
     sets = {"conditioned": fly(policy, env, params, grid, key, episodes)}
     for other_dir in compare:
@@ -108,7 +113,7 @@ def evaluate_front(run_dir, grid: np.ndarray, episodes: int = 1000, seed: int = 
         sets.setdefault("fixed" if not other.conditioned else str(other_dir), []).extend(
             fly(other, env, other.config.env_params(), own, key, episodes))
     front = {"run_dir": str(run_dir), "checkpoint": policy.step, "episodes": episodes,
-             "seed": seed, "compare": [str(c) for c in compare], "objectives": OBJECTIVES,
+             "seed": seed, "compare": [str(c) for c in compare], "objectives": objectives,
              "grid": np.asarray(grid).tolist(), "sets": sets,
              "measures": measures(sets, np.asarray(grid))}
     out = Path(out) if out is not None else Path(run_dir) / "eval" / "pareto"
@@ -117,12 +122,12 @@ def evaluate_front(run_dir, grid: np.ndarray, episodes: int = 1000, seed: int = 
     rundir.write_atomic(out / "front.md", format_front(front))
     pareto.plot_front({name: np.array([p["objectives"] for p in pts])
                        for name, pts in sets.items()}, out / "front_2d.png",
-                      out / "front_3d.png", OBJECTIVES, title=f"Pareto front of {run_dir}")
+                      out / "front_3d.png", objectives, title=f"Pareto front of {run_dir}")
     return front
 
 
 def _check_same_scenarios(config, other, other_dir) -> None:
-    same_env = make_env(config) == make_env(other)
+    same_env = registry.make_env(config) == registry.make_env(other)
     mine = {k: v for k, v in config.env.params.items() if k != "reward_weights"}
     theirs = {k: v for k, v in other.env.params.items() if k != "reward_weights"}
     if not same_env or mine != theirs:
@@ -133,17 +138,23 @@ def _check_same_scenarios(config, other, other_dir) -> None:
 
 def format_front(front: dict) -> str:
     """Markdown: one row per point, then the measures of each set."""
-    rows = ["| set | ω (time, safety, coverage) | J_time | J_safety | J_coverage | return | "
-            "at target | crashed | coverage | non-dominated |", "|---" * 10 + "|"]
+    objectives = front["objectives"]
+    first = next(iter(front["sets"].values()))[0]
+    extra = [k for k in ("coverage",) if k in first]
+    rows = [f"| set | ω ({', '.join(objectives)}) | "
+            + " | ".join(f"J_{o}" for o in objectives)
+            + " | return | at goal | crashed | " + "".join(f"{k} | " for k in extra)
+            + "non-dominated |", "|---" * (6 + len(objectives) + len(extra)) + "|"]
     m = front["measures"]
     for name, pts in front["sets"].items():
         for p, nd in zip(pts, m[name]["nondominated"]):
             w = ", ".join(f"{x:.2f}" for x in p["weights"])
             rows.append(f"| {name} | ({w}) | " + " | ".join(
-                f"{p[f'r_{o}']['mean']:+.3f}" for o in OBJECTIVES)
+                f"{p[f'r_{o}']['mean']:+.3f}" for o in objectives)
                 + f" | {p['return']['mean']:+.3f} | {p['success_rate']['mean']:.1%} | "
-                  f"{p['crash_rate']['mean']:.1%} | {p['coverage']['mean']:.1%} | "
-                  f"{'yes' if nd else 'no'} |")
+                  f"{p['crash_rate']['mean']:.1%} | "
+                + "".join(f"{p[k]['mean']:.1%} | " for k in extra)
+                + f"{'yes' if nd else 'no'} |")
     rows += ["", "| set | points | hypervolume | expected utility (own ω) | "
                  "expected utility (best member per grid ω) |", "|---|---|---|---|---|"]
     for name, pts in front["sets"].items():

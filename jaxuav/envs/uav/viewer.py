@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import csv
 from pathlib import Path
 
 import matplotlib
@@ -15,7 +16,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
 
-from jaxuav.env.types import EnvParams, EnvState  # noqa: E402
+from jaxuav.envs.uav.types import EnvParams, EnvState  # noqa: E402
 
 
 def _colours(n: int) -> list:
@@ -178,3 +179,41 @@ def animate_episode(traj: dict, state: EnvState, params: EnvParams, path: str | 
     anim.save(path, writer=PillowWriter(fps=fps), dpi=dpi)
     plt.close(fig)
     return path
+
+
+def draw_episodes(episodes: list, env, params: EnvParams, out: Path, label: str) -> None:
+    """The UAV world's viewer (`EnvSpec.viewer`): for recorded episodes [(traj, final state,
+    title)], trajectories*.png, episode_0.gif, waypoints/episode_*.csv and replay.html (all of
+    them in one interactive 3D page) in the folder `out`."""
+    from jaxuav.envs.uav.replay import write_replay_html
+
+    out = Path(out)
+    (out / "waypoints").mkdir(parents=True, exist_ok=True)
+    titled = []
+    for k, (traj, state, name) in enumerate(episodes):
+        arrived, crashed = int(np.sum(state.arrived)), int(np.sum(state.crashed))
+        title = (f"{name}: {arrived}/{env.num_agents} arrived, {crashed} crashed, coverage "
+                 f"{float(np.mean(state.covered)):.0%}")
+        plot_episode(traj, state, params, out / ("trajectories.png" if k == 0
+                                                 else f"trajectories_{k}.png"), title=title)
+        write_waypoints(traj, params, out / "waypoints" / f"episode_{k}.csv")
+        if k == 0:
+            animate_episode(traj, state, params, out / "episode_0.gif")
+        titled.append((traj, state, f"episode {k}"))
+    write_replay_html(titled, params, out / "replay.html", title=label)
+
+
+def write_waypoints(traj: dict, params: EnvParams, path: Path) -> None:
+    """One row per UAV and time step: t (s), uav, x, y, z (m), vx, vy, vz (m/s), status."""
+    pos = np.asarray(traj["pos"])
+    dt = float(params.dt)
+    vel = np.concatenate([np.diff(pos, axis=0) / dt, np.zeros((1,) + pos.shape[1:])], 0)
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["t_s", "uav", "x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps", "status"])
+        for t in range(pos.shape[0]):
+            for i in range(pos.shape[1]):
+                status = ("crashed" if traj["crashed"][t, i] else
+                          "arrived" if traj["arrived"][t, i] else "flying")
+                w.writerow([f"{t * dt:.2f}", i, *(f"{v:.3f}" for v in pos[t, i]),
+                            *(f"{v:.3f}" for v in vel[t, i]), status])

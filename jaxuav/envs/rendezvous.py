@@ -55,7 +55,7 @@ class RendezvousEnv:
 
     def __init__(self, num_agents: int = 3):
         if not isinstance(num_agents, int) or num_agents < 1:
-            raise ValueError(f"RendezvousEnv: num_agents must be an int >= 1, got {num_agents!r}")
+            raise ValueError(f"num_agents: must be an integer >= 1, got {num_agents!r}")
         self.num_agents = num_agents
         self.episode_metrics = {
             "final_distance": EpisodeMetric("last", logged=True),  # m, mean over agents
@@ -88,8 +88,17 @@ class RendezvousEnv:
     def global_state_spec(self, params) -> ArraySpec:
         return ArraySpec((self.num_agents, self.global_state_size))
 
-    def check_params(self, params) -> list[str]:
-        return []
+    def check_params(self, params: RendezvousParams) -> list[str]:
+        """Problems with params, each "field: ..."; empty if none."""
+        problems = [f"{key}: must be > 0, got {float(getattr(params, key)):g}"
+                    for key in ("arena_size", "dt", "max_accel", "max_speed", "meet_radius")
+                    if not float(getattr(params, key)) > 0]
+        if int(params.max_steps) < 1:
+            problems.append(f"max_steps: episode length must be >= 1, got {params.max_steps}")
+        w = [float(x) for x in jnp.ravel(params.reward_weights)]
+        if len(w) != 2 or not (all(x >= 0 for x in w) and any(x > 0 for x in w)):
+            problems.append(f"reward_weights: two weights >= 0, not all zero, got {w}")
+        return problems
 
     def reset(self, key: jax.Array, params: RendezvousParams):
         k_pos, k_meet = jax.random.split(key)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from jaxuav.env.types import EnvParams
+from jaxuav.envs.uav.types import EnvParams
 
 
 def cell_size(params: EnvParams, grid_size: int) -> jax.Array:

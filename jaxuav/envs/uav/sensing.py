@@ -8,10 +8,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxuav.env import coverage
-from jaxuav.env.dynamics import dot, norm
-from jaxuav.env.obs_layout import NeighbourSlot, ObsBlocks, ObsLayout, ObstacleSlot
-from jaxuav.env.types import EnvParams, EnvState
+from jaxuav.envs.uav import coverage
+from jaxuav.envs.uav.dynamics import dot, norm
+from jaxuav.envs.uav.obs_layout import NeighbourSlot, ObsBlocks, ObsLayout, ObstacleSlot
+from jaxuav.envs.uav.types import EnvParams, EnvState
 
 
 def range_rays(state: EnvState, params: EnvParams, num_rays: int) -> jax.Array:

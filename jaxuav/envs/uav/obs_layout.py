@@ -4,8 +4,9 @@ shapes, the size, and encoding / decoding.
 The encoder (`sensing.observe`), the reference controller's decoder and the tests use
 `ObsLayout`, and the tests check the numbers in UAVEnv's docstring against it, so the order and
 sizes of the blocks are written only here.
-Every block is normalised as observed (see UAVEnv's docstring for the scales); decoding gives
-those normalised numbers back, not SI units.
+Every block is normalised as observed (see UAVEnv's docstring for the scales); `ObsLayout.decode`
+gives those normalised numbers back, and `decode_obs` the same in SI units (what the reference
+controller and the safety filter read).
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+
+from jaxuav.envs.uav.types import EnvParams
 
 
 class NeighbourSlot(NamedTuple):
@@ -163,3 +166,61 @@ class ObsLayout:
     def obstacle_fields(obstacles: jax.Array) -> ObstacleSlot:
         """The fields (..., L, *shape) of the obstacles block (..., L, 6)."""
         return _split(obstacles, _OBSTACLE_SHAPES)
+
+
+class ObsView(NamedTuple):
+    """One UAV's observation decoded back to SI units (laid out by `ObsLayout`, described in
+    UAVEnv's docstring).
+
+    Shapes for obs (..., obs_size); K neighbour slots, L obstacle slots.
+    """
+
+    pos: jax.Array  # (..., 3) m
+    vel: jax.Array  # (..., 3) m/s
+    to_target: jax.Array  # (..., 3) m
+    time_left: jax.Array  # (...,) fraction of the episode left
+    nb_rel_pos: jax.Array  # (..., K, 3) m, other UAV minus this one
+    nb_rel_vel: jax.Array  # (..., K, 3) m/s
+    nb_visible: jax.Array  # (..., K) bool
+    ob_to_surface: jax.Array  # (..., L, 2) m, horizontal vector to the nearest surface point
+    ob_surface: jax.Array  # (..., L) m, signed horizontal distance to the surface
+    ob_above: jax.Array  # (..., L) m, obstacle height minus own altitude
+    ob_radius: jax.Array  # (..., L) m
+    ob_centre: jax.Array  # (..., L, 2) m, horizontal position of the axis relative to the UAV
+    ob_visible: jax.Array  # (..., L) bool
+    coverage_patch: jax.Array  # (..., P * P) 1 = covered or outside the arena
+    rays: jax.Array  # (..., R) m, free horizontal distance along each range ray
+
+
+def decode_obs(obs: jax.Array, params: EnvParams, num_neighbours: int,
+               num_obstacles_observed: int, num_rays: int) -> ObsView:
+    """Split and unscale obs (..., obs_size) into an `ObsView` (the coverage patch is the
+    rest of obs_size, so its size need not be given)."""
+    layout = ObsLayout.from_size(obs.shape[-1], num_neighbours, num_obstacles_observed, num_rays)
+    b = layout.decode(obs)
+    nb, ob = layout.neighbour_fields(b.neighbours), layout.obstacle_fields(b.obstacles)
+    pos_scale = jnp.stack([params.arena_size / 2, params.arena_size / 2, params.ceiling / 2])
+    vel_scale = jnp.stack([params.max_speed_h, params.max_speed_h, params.max_speed_v])
+    r = params.sensing_radius
+    to_surface, surface = ob.to_surface * r, ob.surface * r
+    # to_surface = (unit vector to the axis) * surface: it points away from the axis when the
+    # UAV is inside the cylinder's footprint (surface < 0, flying over it).
+    to_axis = to_surface / jnp.sqrt(jnp.sum(to_surface ** 2, -1, keepdims=True) + 1e-12) \
+        * jnp.where(surface < 0, -1.0, 1.0)[..., None]
+    return ObsView(
+        pos=(b.position + 1.0) * pos_scale,
+        vel=b.velocity * vel_scale,
+        to_target=b.target_vector * pos_scale,
+        time_left=b.time_left,
+        nb_rel_pos=nb.rel_pos * r,
+        nb_rel_vel=nb.rel_vel * params.max_speed_h,
+        nb_visible=nb.visible > 0.5,
+        ob_to_surface=to_surface,
+        ob_surface=surface,
+        ob_above=ob.above * params.ceiling,
+        ob_radius=ob.radius * r,
+        ob_centre=to_axis * (surface + ob.radius * r)[..., None],
+        ob_visible=ob.visible > 0.5,
+        coverage_patch=b.patch,
+        rays=b.rays * r,
+    )

@@ -1,0 +1,222 @@
+"""The configuration's schema: one frozen dataclass per section, and `Config` made of them.
+
+Keys are flat (`lr`, `num_envs`, `shield_braking`, `env.num_uavs`): each belongs to exactly
+one section, and `config.lr` reads `config.ppo.lr`. The pieces of the trainer take the section
+they need (`config.ppo`, `config.network`), not the whole config. The shield section is
+`config.safety` (its mode key is `shield`). The env section holds the env's id, its
+constructor's keyword arguments and its params overrides; which keys an env accepts is the
+env's to say (`jaxuav.config.env_section`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from jaxuav import registry
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """What is trained, how many times, and on how much experience."""
+
+    algo: Literal["mappo"] = "mappo"  # the learner (jaxuav.algorithms)
+    seed: int = 0
+    num_seeds: int = 1  # independent seeds trained in one program
+    seed_mode: Literal["auto", "vmap", "map", "sequential"] = "auto"  # auto: sequential on
+    #   CPU (host loop over seeds, one compiled single-seed program), vmap on GPU
+    # Devices the envs are laid over (one program, data parallel: each device steps and learns
+    #   from num_envs / devices envs; gradients are averaged across them inside the update).
+    #   auto: every local device. Placement only: a run may resume on another count.
+    devices: int | Literal["auto"] = 1
+    total_timesteps: int = 2_000_000  # env steps per seed (one env step moves all agents)
+    num_envs: int = 16  # rollout threads
+    num_steps: int = 200  # rollout length per update (steps per env)
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    """The actor and critic (paper Fig. 4, Table 1)."""
+
+    critic: Literal["centralised", "local"] = "centralised"
+    rnn: Literal["both", "actor", "critic", "none"] = "both"
+    cell: Literal["lstm", "gru"] = "lstm"
+    fc_size: int = 128
+    rnn_size: int = 64
+    activation: Literal["relu", "tanh"] = "relu"
+    init_log_std: float = -0.5
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """MAPPO's update (paper eqs. 5-6, Table 1)."""
+
+    lr: float = 1e-3
+    anneal_lr: bool = True
+    update_epochs: int = 4
+    num_minibatches: int = 4  # minibatches of whole training sequences (never split in time)
+    chunk_length: int = 10  # steps per recurrent training sequence (stored hidden state at
+    #   each chunk start, as in MAPPO); 0: the whole rollout
+    gamma: float = 0.99  # discount
+    gae_lambda: float = 0.95
+    clip_eps: float = 0.2  # policy ratio clip (tau in eq. 5)
+    value_clip_eps: float = 0.2  # value clip (epsilon in eq. 6)
+    ent_coef: float = 0.0  # sigma in eq. 5 (the paper: 0.1, see configs/paper.toml)
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    normalize_advantages: bool = True
+
+
+@dataclass(frozen=True)
+class MORLConfig:
+    """Reward weights (paper eqs. 10-13). fixed: train for env.reward_weights only.
+    conditioned: every episode draws its own ω (one weight per reward component of the env)
+    from weights_distribution; actor and critic read ω, the critic has one value per reward
+    component, the advantage is ω·A."""
+
+    weights: Literal["fixed", "conditioned"] = "fixed"
+    weights_distribution: Literal["dirichlet", "box"] = "dirichlet"
+    weights_concentration: float = 1.0  # Dirichlet concentration; 1.0: uniform on the simplex
+    weights_low: tuple[float, ...] = ()  # box: lower bounds, one per reward component
+    weights_high: tuple[float, ...] = ()  # box: upper bounds
+    value_head: Literal["auto", "scalar", "vector"] = "auto"  # auto: vector when conditioned
+
+
+@dataclass(frozen=True)
+class ShieldConfig:
+    """The env's safety filter, where one fits it (`EnvSpec.shield`). off: none; eval: the
+    trained policy flies through it when evaluated and exported; train: also in every training
+    rollout (the filter is then part of the env PPO learns in). The shield_* numbers are the
+    UAV world's filter settings (`jaxuav.envs.uav.safety.ShieldParams`)."""
+
+    shield: Literal["off", "eval", "train"] = "eval"
+    shield_braking: float = 0.5  # fraction of env.max_accel the filter counts on to brake
+    shield_ground_margin: float = 2.0  # m
+    shield_ceiling_margin: float = 1.0  # m
+    shield_obstacle_margin: float = 1.5  # m beyond obstacle radius + uav_radius
+    shield_top_margin: float = 2.0  # m above the top of an obstacle the UAV is over
+    shield_top_clearance: float = 2.0  # m
+    shield_uav_margin: float = 2.0  # m beyond env.collision_distance
+    shield_escape: float = 1.0  # 1/s, speed away per metre inside a margin
+    shield_iterations: int = 3  # projection sweeps
+
+    def settings(self) -> dict[str, Any]:
+        """The filter's settings without the shield_ prefix, e.g. {"braking": 0.5, ...}."""
+        return {f.name[len("shield_"):]: getattr(self, f.name)
+                for f in dataclasses.fields(self) if f.name != "shield"}
+
+
+@dataclass(frozen=True)
+class HostConfig:
+    """The host loop around the compiled program."""
+
+    updates_per_chunk: int = 25  # updates per compiled call between progress/log/checkpoints
+    checkpoint_every: int = 100  # updates between checkpoints (and always at the end)
+    keep_checkpoints: int = 3
+    debug_checks: bool = False  # check every op for NaN/inf inside the compiled step (slow)
+    tensorboard: bool = False  # also write the metrics as TensorBoard scalars (extra: tensorboard)
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """The env: a registered id (`jaxuav.registry`), constructor keyword arguments that differ
+    from the id's, and params values that differ from the id's."""
+
+    id: str = "UAV-v0"
+    kwargs: dict = field(default_factory=dict)  # e.g. {"num_uavs": 8}
+    params: dict = field(default_factory=dict)  # e.g. {"max_steps": 100}
+
+
+# Attribute of Config: section class. The order is the order of keys in files.
+SECTIONS: dict[str, type] = {"run": RunConfig, "network": NetworkConfig, "ppo": PPOConfig,
+                             "morl": MORLConfig, "safety": ShieldConfig, "host": HostConfig}
+# Flat key: the section attribute it belongs to.
+KEY_SECTION: dict[str, str] = {f.name: name for name, cls in SECTIONS.items()
+                               for f in dataclasses.fields(cls)}
+# Where a run computes, not what: a resumed run may change them (`--resume RUN devices=N`).
+PLACEMENT_KEYS = ("devices",)
+
+
+@dataclass(frozen=True)
+class Config:
+    """One training run: its sections. Defaults: the paper's Table 1 where it gives a value
+    (see configs/). Build one from flat keys with `Config.of(lr=3e-4, ...)` or the loaders."""
+
+    run: RunConfig = field(default_factory=RunConfig)
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    morl: MORLConfig = field(default_factory=MORLConfig)
+    safety: ShieldConfig = field(default_factory=ShieldConfig)
+    host: HostConfig = field(default_factory=HostConfig)
+    env: EnvConfig = field(default_factory=EnvConfig)
+
+    @classmethod
+    def of(cls, env: EnvConfig | None = None, **flat: Any) -> "Config":
+        """A Config from flat keys, unchecked (the loaders check; see `jaxuav.config.load`)."""
+        unknown = sorted(set(flat) - set(KEY_SECTION))
+        if unknown:
+            raise TypeError(f"Config.of: unknown keys {unknown}")
+        sections = {name: section(**{k: v for k, v in flat.items() if KEY_SECTION[k] == name})
+                    for name, section in SECTIONS.items()}
+        return cls(**sections, env=env or EnvConfig())
+
+    def replace(self, **flat: Any) -> "Config":
+        """This config with flat keys changed, unchecked."""
+        values = {k: getattr(self, k) for k in KEY_SECTION}
+        return Config.of(env=self.env, **{**values, **flat})
+
+    # ------------------------------------------------------------------------- derived sizes
+    @property
+    def num_updates(self) -> int:
+        return self.total_timesteps // (self.num_envs * self.num_steps)
+
+    @property
+    def env_steps_per_update(self) -> int:
+        return self.num_envs * self.num_steps
+
+    @property
+    def sequence_length(self) -> int:
+        """Steps per recurrent training sequence (chunk_length, or the whole rollout)."""
+        return self.chunk_length or self.num_steps
+
+    @property
+    def num_sequences(self) -> int:
+        """Training sequences per update: every env's rollout cut into chunks."""
+        return self.num_envs * (self.num_steps // max(self.sequence_length, 1))
+
+    @property
+    def vector_critic(self) -> bool:
+        """One value per reward component (trained on per-component returns)."""
+        return self.value_head == "vector" or (self.value_head == "auto"
+                                               and self.weights == "conditioned")
+
+    def env_params(self) -> Any:
+        """The params of this config's env: the id's, with the env.* overrides."""
+        return registry.make_from(self.env)[1]
+
+    def to_dict(self) -> dict:
+        """Flat dict of JSON values (tuples as lists) with the env section nested: what
+        config.json, checkpoints and experiment cells hold. The env's keyword arguments sit
+        beside its id, as `env.<keyword>` keys do in overrides."""
+        flat = {k: getattr(self, k) for k in KEY_SECTION}
+        env = {"id": self.env.id, **self.env.kwargs, "params": dict(self.env.params)}
+        return json.loads(json.dumps({**flat, "env": env}))
+
+
+def _flat_property(section: str, key: str) -> property:
+    return property(lambda self: getattr(getattr(self, section), key),
+                    doc=f"`{key}` of the {section} section")
+
+
+for _key, _section in KEY_SECTION.items():  # config.lr is config.ppo.lr, and so on
+    setattr(Config, _key, _flat_property(_section, _key))
+
+
+class ConfigError(ValueError):
+    """Raised with every problem found in a configuration, one per line."""
+
+    def __init__(self, problems: list[str]):
+        self.problems = problems
+        super().__init__("invalid configuration:\n  - " + "\n  - ".join(problems))

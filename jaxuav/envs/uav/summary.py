@@ -1,0 +1,29 @@
+"""What an episode report says about the UAV world beyond the generic entries
+(`jaxuav.evaluation.summary`): crash rates by cause, UAVs still flying at the end, path
+lengths, times to target, geofence contacts and the closest approach between UAVs."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from jaxuav.evaluation.summary import mean_ci
+
+
+def report(stats: dict, env, params) -> dict:
+    """Entries of `summarise` for per-episode statistics of a UAV env (or a wrapper of one)."""
+    num_uavs, dt = env.num_agents, float(params.dt)
+    arrival = np.where(stats["arrival_step"] >= 0, stats["arrival_step"] * dt, np.nan)
+    arrived_any = np.isfinite(arrival).any(-1)
+    finite_sep = np.where(np.isfinite(stats["min_separation"]), stats["min_separation"], np.nan)
+    causes = {c: stats[f"crash_{c}"] / num_uavs for c in ("ground", "obstacle", "uav")}
+    still = 1.0 - stats["arrivals"] - stats["crashes"]
+    return {
+        **{f"crash_rate_{c}": mean_ci(rate) for c, rate in causes.items()},
+        "still_flying_rate": mean_ci(still),
+        "path_length_m": mean_ci(stats["path_length"].mean(-1)),
+        "time_to_target_s": mean_ci(np.nanmean(arrival[arrived_any], -1))
+        if arrived_any.any() else None,
+        "geofence_contacts": mean_ci(stats["fence_contacts"]),
+        "min_separation_m": float(np.nanmin(finite_sep)) if np.isfinite(finite_sep).any()
+        else None,
+    }

@@ -1,0 +1,140 @@
+"""Compiled programs of a training run, and the cache that shares them between runs.
+
+A `Chunk` is num_updates updates of every seed in one compiled call. `CompileCache` keeps
+compiled programs for the runs that own it (a session, or a grid of runs) and hands one back
+for any run whose traced inputs are equal. It is bounded (least recently used first out).
+Its key is everything the programs trace: the config without its seed, and the env. The seed
+cannot leak into a program: the algorithm a program is traced from is built from the config
+with seed 0 (`traced_config`); seeds enter only as raw key data.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import OrderedDict
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.experimental import checkify
+
+from jaxuav.algorithms import seed_keys
+from jaxuav.config import Config
+from jaxuav.devices import Layout
+
+
+class NonFiniteError(RuntimeError):
+    """A debug check found a NaN or inf inside the compiled step."""
+
+
+def traced_config(config: Config) -> Config:
+    """What a compiled program may read of `config`: all of it but the seed."""
+    return config.replace(seed=0)
+
+
+def seed_mode(config: Config) -> str:
+    if config.seed_mode != "auto":
+        return config.seed_mode
+    # On CPU, one program over all seeds (vmap, or lax.map inside the program) was measured
+    # slower in total than the seeds one after another (see benchmarks/RESULTS.md); GPUs gain
+    # from vmap.
+    return "vmap" if jax.default_backend() == "gpu" else "sequential"
+
+
+class CompileCache:
+    """Compiled programs keyed on everything they trace; at most `size` are kept."""
+
+    def __init__(self, size: int = 16):
+        self.size = size
+        self._programs: OrderedDict[str, Any] = OrderedDict()
+
+    def __len__(self) -> int:
+        return len(self._programs)
+
+    def get(self, config: Config, env: Any, what: list, make: Callable[[], Any]) -> Any:
+        """make(), or the program made before for equal (config minus seed, env, what)."""
+        key = json.dumps([traced_config(config).to_dict(), repr(env), hash(env), *what],
+                         sort_keys=True)
+        if key in self._programs:
+            self._programs.move_to_end(key)
+        else:
+            self._programs[key] = make()
+            while len(self._programs) > self.size:
+                self._programs.popitem(last=False)
+        return self._programs[key]
+
+
+class Chunk:
+    """num_updates updates of every seed: state batched over seeds -> (state, metrics with
+    leading axes (seeds, num_updates)). vmap and map compile one program over all seeds;
+    sequential compiles the single-seed program once and runs it for each seed in turn."""
+
+    def __init__(self, algorithm, mode: str, num_updates: int, state: Any):
+        def one(s):
+            return algorithm.run(s, num_updates)
+
+        # On several devices (config.devices), inputs and outputs keep the state's layout.
+        self.layout = Layout.of(algorithm.config)
+        self.debug = algorithm.config.debug_checks
+        if self.debug:  # every float op is checked; the first NaN/inf names its source line
+            one = checkify.checkify(one, errors=checkify.float_checks)
+        self.mode = mode
+        if mode == "sequential":
+            self._fn = self._compile(one, self._single(state, 0), env_axis=0)
+        else:
+            batched = jax.vmap(one) if mode == "vmap" else (lambda s: jax.lax.map(one, s))
+            self._fn = self._compile(batched, state, env_axis=1)
+
+    def _compile(self, fn, state: Any, env_axis: int):
+        if self.layout is None:
+            return jax.jit(fn, donate_argnums=0).lower(state).compile()
+        layout = self.layout.shardings(state, env_axis)
+        return jax.jit(fn, donate_argnums=0, in_shardings=(layout,),
+                       out_shardings=(layout, self.layout.replicated)).lower(state).compile()
+
+    def _single(self, state: Any, i: int) -> Any:
+        """Seed i of a state batched over seeds, on its layout."""
+        single = _take_seed(state, i)
+        return single if self.layout is None else self.layout.place(single, env_axis=0)
+
+    def __call__(self, state: Any):
+        if self.mode != "sequential":
+            return self._checked(self._fn(state))
+        seeds = jax.tree.leaves(state)[0].shape[0]
+        outs = [self._checked(self._fn(self._single(state, i))) for i in range(seeds)]
+        return _stack_seeds(*outs)
+
+    def _checked(self, out):
+        if not self.debug:
+            return out
+        err, out = out
+        message = err.get()
+        if message:
+            raise NonFiniteError(message.splitlines()[0])
+        return out
+
+
+# One program each (leaf by leaf, eagerly, they were hundreds of dispatches per chunk).
+_take_seed = jax.jit(lambda tree, i: jax.tree.map(lambda x: x[i], tree))
+_stack_seeds = jax.jit(lambda *trees: jax.tree.map(lambda *xs: jnp.stack(xs), *trees))
+
+
+def initial_state(cache: CompileCache, algorithm, config: Config) -> Any:
+    """The fresh training state of every seed of `config`, (seeds, ...), on its layout;
+    `algorithm` is built from `traced_config(config)`."""
+    # Raw key data on the host: the same input on every process of a multi-process run.
+    raw = np.asarray(jax.random.key_data(seed_keys(config)))
+    layout = Layout.of(config)
+
+    def init(raw_keys):
+        return jax.vmap(algorithm.init)(jax.random.wrap_key_data(raw_keys))
+
+    def compile_init():
+        if layout is None:
+            return jax.jit(init).lower(raw).compile()
+        shardings = layout.shardings(jax.eval_shape(init, raw), env_axis=1)
+        return jax.jit(init, in_shardings=layout.replicated,
+                       out_shardings=shardings).lower(raw).compile()
+
+    return cache.get(config, algorithm.raw_env, ["init", config.num_seeds], compile_init)(raw)

@@ -1,0 +1,46 @@
+"""The actor's architecture as one hashable value: what `Policy` rebuilds the actor from,
+saved with checkpoints and policy files."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+from jaxuav.networks.actor_critic import Actor
+from jaxuav.networks.recurrent import initial_hidden
+
+
+@dataclass(frozen=True)
+class ActorSpec:
+    """Everything the actor's function depends on. The actor reads (..., obs_size +
+    num_weights): the env's observation, then ω where the policy is weight-conditioned
+    (num_weights = the env's reward components; 0 for fixed weights)."""
+
+    obs_size: int
+    action_size: int
+    cell: str | None = "lstm"  # "lstm", "gru", or None: feed-forward
+    fc_size: int = 128
+    rnn_size: int = 64
+    activation: str = "relu"
+    init_log_std: float = -0.5
+    num_weights: int = 0
+
+    def build(self) -> Actor:
+        return Actor(action_size=self.action_size, fc_size=self.fc_size,
+                     rnn_size=self.rnn_size, cell=self.cell, activation=self.activation,
+                     init_log_std=self.init_log_std)
+
+    def initial_hidden(self, rows: int) -> tuple:
+        """The hidden state at an episode start, one row per agent."""
+        return initial_hidden(self.cell, rows, self.rnn_size)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict) -> "ActorSpec":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - names)
+        if unknown:
+            raise ValueError(f"actor spec: unknown fields {unknown}")
+        return cls(**values)
