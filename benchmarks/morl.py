@@ -35,10 +35,10 @@ import numpy as np
 
 from jaxuav import config as jconfig
 from jaxuav import pareto, rundir
-from jaxuav.evaluation.front import OBJECTIVES, fly
+from jaxuav.front import OBJECTIVES, fly
 from jaxuav.policy import Policy
 from jaxuav.registry import make_env
-from jaxuav.runner import run
+from jaxuav.host.session import run
 from common import default_out, write_results  # benchmarks/common.py
 
 TRAIN_GRID = pareto.simplex_grid(3)  # the 6 weight vectors with one policy each

@@ -17,6 +17,7 @@ import argparse
 import jax
 import jax.numpy as jnp
 
+from jaxuav.algorithms import make_algorithm
 from jaxuav.config import load
 from jaxuav.experiments.planning_speed import time_calls
 from jaxuav.mappo.agent import make_agent
@@ -49,11 +50,11 @@ def main() -> None:
     config = load()
     env = make_env(config)
     obs_size = env.obs_size
-    agent = make_agent(config, env.num_agents, env.action_size)
+    agent = make_agent(config.network, env.num_agents, env.action_size)
     h = agent.init_hidden(1)[0]
     actor_params = agent.actor.init(jax.random.key(0), tuple(x[:1] for x in h),
                                     jnp.zeros((1, 1, obs_size)), jnp.zeros((1, 1), bool))
-    policy = Policy(config, actor_params, env.action_size)
+    policy = Policy(config, make_algorithm(config).actor_spec(), actor_params)
     print(f"actor: rnn={config.rnn} cell={config.cell} fc_size={config.fc_size} "
           f"rnn_size={config.rnn_size}, obs_size={obs_size}; {args.calls} calls each")
     print(f"{'UAVs':>4} {'action':>8} {'filter':>6} {'first call s':>12} {'median us':>10} "

@@ -26,7 +26,8 @@ import jax
 
 from jaxuav.config import load
 from jaxuav.mappo.trainer import Trainer
-from jaxuav.runner import Chunk, initial_state
+from jaxuav.registry import make_env
+from jaxuav.host.compiled import Chunk, CompileCache, initial_state
 from common import default_out, write_results  # benchmarks/common.py
 
 BASE = {"num_seeds": 1, "num_envs": 16, "rnn": "both", "env.num_uavs": 4,
@@ -58,7 +59,7 @@ def _value(text: str):
 
 def network_flops(config, obs_size: int, critic_size: int) -> float:
     """Matmul FLOPs of the networks per env step of training (rollout + all epochs)."""
-    h, f, n = config.rnn_size, config.fc_size, config.env.num_uavs
+    h, f, n = config.rnn_size, config.fc_size, make_env(config).num_agents
     gates = {"lstm": 4, "gru": 3}[config.cell]
 
     def torso(inp: int, recurrent: bool) -> float:
@@ -76,7 +77,7 @@ def measure(case: dict, updates: int, repeats: int) -> dict:
     overrides = [f"{k}={v}" for k, v in case.items()]
     config = load(None, overrides + [f"total_timesteps={10**9}"])
     trainer = Trainer(config)
-    state = initial_state(trainer)  # laid over config.devices, as training does
+    state = initial_state(CompileCache(), trainer, config)  # laid over config.devices
     t0 = time.perf_counter()
     compiled = Chunk(trainer, config.seed_mode, updates, state)
     compile_s = time.perf_counter() - t0

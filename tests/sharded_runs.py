@@ -15,7 +15,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 from conftest import final_arrays, metric_rows  # noqa: E402
-from jaxuav import config as jconfig, runner  # noqa: E402
+from jaxuav import config as jconfig  # noqa: E402
+from jaxuav.host import session as runner  # noqa: E402
 from jaxuav.devices import device_count  # noqa: E402
 
 BASE = ["total_timesteps=2048", "updates_per_chunk=4", "checkpoint_every=4"]  # 8 updates

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from conftest import CONFIGS, Result, final_arrays, metric_rows
-from jaxuav import runner
+from jaxuav.host import session as runner
 from jaxuav.config import load
 
 HARNESS = Path(__file__).with_name("crash_harness.py")

@@ -11,10 +11,10 @@ import pytest
 
 from conftest import CONFIGS
 from jaxuav import config as config_module
-from jaxuav import runner
+from jaxuav.host import session as runner
 from jaxuav.config import load
 from jaxuav.evaluate import evaluate
-from jaxuav.policy import Policy, PolicyLoadError, load_policy
+from jaxuav.policy import Policy, PolicyLoadError
 from jaxuav.mappo.agent import make_agent
 from jaxuav.registry import make_env
 
@@ -107,10 +107,10 @@ def test_more_uavs_than_trained_and_shape_overrides_refused(run_dir, tmp_path):
 
 def test_bad_run_dirs_say_what_is_wrong(tmp_path, cli):
     with pytest.raises(PolicyLoadError, match="does not exist"):
-        load_policy(tmp_path / "missing")
+        Policy.load(tmp_path / "missing")
     (tmp_path / "empty").mkdir()
     with pytest.raises(PolicyLoadError, match="no config.json"):
-        load_policy(tmp_path / "empty")
+        Policy.load(tmp_path / "empty")
     proc = cli("evaluate", tmp_path / "missing")
     assert proc.returncode == 2 and "does not exist" in proc.stderr
 
@@ -120,7 +120,7 @@ def test_policy_object_acts_as_the_trainers_policy(run_dir):
     config = policy.config
     env = make_env(config)
     n = env.num_agents
-    agent = make_agent(config, n, env.action_size)
+    agent = make_agent(config.network, n, env.action_size)
     obs = jax.random.normal(jax.random.key(0), (3, n, env.obs_size))  # 3 steps, one env
     starts = jnp.array([True, False, False])
     dist, _ = agent.policy({"actor": policy.params}, agent.init_hidden(1)[0], obs[:, None],
@@ -176,4 +176,4 @@ def test_each_seed_of_a_multi_seed_run_can_be_evaluated(tmp_path):
     assert first.results["reference"] == second.results["reference"]
     assert first.results["policy_mean"] != second.results["policy_mean"]
     with pytest.raises(PolicyLoadError, match="seed index 2, but the run trained 2 seed"):
-        load_policy(out, seed_index=2)
+        Policy.load(out, seed_index=2)

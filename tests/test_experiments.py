@@ -15,7 +15,7 @@ from jaxuav.experiments import EXPERIMENTS
 from jaxuav.experiments.__main__ import main
 from jaxuav.experiments.cells import current_spec, train_cell
 from jaxuav.experiments.grid import Cell, GridError, Store, run_all
-from jaxuav.runner import run
+from jaxuav.host.session import run
 
 FIGURES = {"ctde-vs-independent": "ctde-vs-independent.png",
            "rnn-placement": "rnn-placement.png", "test-stage": "test-stage.png",

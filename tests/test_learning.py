@@ -28,7 +28,7 @@ def random_policy_stats(config, num_envs=64):
         def body(carry, k):
             state, ret, done_once, success = carry
             k_a, k_s = jax.random.split(k)
-            act = jax.random.uniform(k_a, (num_envs, config.env.num_uavs, 3), minval=-1,
+            act = jax.random.uniform(k_a, (num_envs, make_env(config).num_agents, 3), minval=-1,
                                      maxval=1)
             _, state, _, _, info = jax.vmap(env.step, (0, 0, 0, None))(
                 jax.random.split(k_s, num_envs), state, act, params)

@@ -19,9 +19,10 @@ import numpy as np
 import pytest
 
 from conftest import CONFIGS, final_arrays, metric_rows
-from jaxuav import checkpoint, rundir, runner
+from jaxuav import checkpoint, rundir
+from jaxuav.host import session as runner
 from jaxuav.config import load
-from jaxuav.policy import PolicyLoadError, load_policy
+from jaxuav.policy import Policy, PolicyLoadError
 from jaxuav.mappo.trainer import Trainer, seed_keys
 
 SMOKE = ["--config", str(CONFIGS / "smoke.toml"), "--no-progress"]
@@ -145,7 +146,7 @@ def test_damaged_latest_checkpoint_is_set_aside_and_the_work_saved_again(
     for k, v in final_arrays(finished_run, 16).items():  # retrained exactly, and saved
         np.testing.assert_array_equal(retrained[k], v, err_msg=k)
     # What evaluation loads (its rollouts read no checkpoint): the retrained one.
-    assert load_policy(run_dir)[2] == 16
+    assert Policy.load(run_dir).step == 16
 
 
 def test_evaluation_falls_back_past_a_damaged_checkpoint_and_names_it(
@@ -153,11 +154,11 @@ def test_evaluation_falls_back_past_a_damaged_checkpoint_and_names_it(
     run_dir = _copy(finished_run, tmp_path)
     truncate_one_array_file(run_dir, 16)
     capsys.readouterr()
-    _, _, step = load_policy(run_dir)
+    step = Policy.load(run_dir).step
     assert step == 12
     assert "checkpoint 16" in capsys.readouterr().err
     with pytest.raises(PolicyLoadError, match=r"checkpoint 16.*readable checkpoints: \[8, 12\]"):
-        load_policy(run_dir, step=16)
+        Policy.load(run_dir, step=16)
     assert saved_steps(run_dir) == [8, 12, 16]  # evaluation never moves anything
 
 
@@ -317,7 +318,7 @@ def test_torn_metrics_line_is_skipped_and_trimmed(tmp_path):
 
 def test_first_signal_requests_a_stop_and_a_second_quits_at_once():
     """The handler logic, in process (two real signals to a subprocess can coalesce)."""
-    from jaxuav.runner import _Interrupt
+    from jaxuav.host.interrupt import Interrupt as _Interrupt
 
     before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     with pytest.raises(KeyboardInterrupt):

@@ -8,12 +8,14 @@ import numpy as np
 import pytest
 
 from conftest import CONFIGS, fresh_state
+from jaxuav.algorithms import make_algorithm
 from jaxuav.config import ConfigError, load
 from jaxuav.env import MultiAgentEnv
 from jaxuav.envs.rendezvous import RendezvousEnv
 from jaxuav.envs.uav import UAVEnv
 from jaxuav.networks import RecurrentCore, initial_hidden
 from jaxuav.policy import Policy
+from jaxuav.registry import make_env
 from jaxuav.train import Trainer, make_train
 
 SMOKE = CONFIGS / "smoke.toml"
@@ -182,18 +184,18 @@ def test_make_train_accepts_a_uav_env_of_other_shapes():
 def test_trains_and_evaluates_another_env_of_the_contract():
     """A 2D rendezvous env sharing no code with UAVEnv, with 2 actions and 2 reward components:
     it trains (and learns to meet), and the policy object evaluates it."""
-    env = RendezvousEnv(num_agents=3)
-    assert isinstance(env, MultiAgentEnv)
-    params = env.default_params.replace(max_steps=60)
-    config = load(None, ["total_timesteps=24000", "num_envs=8", "num_steps=60",
-                         "chunk_length=20", "fc_size=32", "rnn_size=16", "lr=3e-3"])
-    state, metrics = jax.jit(make_train(config, env, params))(jax.random.key(0))
+    config = load(None, ["env.id=Rendezvous-v0", "env.max_steps=60", "total_timesteps=24000",
+                         "num_envs=8", "num_steps=60", "chunk_length=20", "fc_size=32",
+                         "rnn_size=16", "lr=3e-3"])
+    env, params = make_env(config), config.env_params()
+    assert isinstance(env, RendezvousEnv) and isinstance(env, MultiAgentEnv)
+    state, metrics = jax.jit(make_train(config))(jax.random.key(0))
     assert state.params["actor"]["params"]["log_std"].shape == (env.action_size,) == (2,)
     assert {"r_time", "r_progress", "final_distance", "success_rate"} <= set(metrics)
     assert "r_coverage" not in metrics
     distance = np.asarray(metrics["final_distance"])
     assert distance[-5:].mean() < 0.6 * distance[:5].mean(), distance
-    policy = Policy(config, state.params["actor"], env.action_size)
+    policy = Policy(config, make_algorithm(config).actor_spec(), state.params["actor"])
     stats = policy.rollout(env, params, jax.random.key(1), episodes=32)
     assert stats["components"].shape == (32, 2) and stats["final_distance"].shape == (32,)
     assert np.all((stats["length"] >= 1) & (stats["length"] <= 60))

@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 
 from conftest import CONFIGS, fresh_state
-from jaxuav import runner
+from jaxuav.host import session as runner
 from jaxuav.config import ConfigError, load
 from jaxuav.env import AutoResetWrapper
 from jaxuav.envs.uav import UAVEnv
 from jaxuav.env.conditioning import WeightConditioned, WeightDistribution, check_weights
 from jaxuav.evaluation import rollouts
-from jaxuav.evaluation.front import fly, parse_grid
+from jaxuav.front import fly, parse_grid
 from jaxuav.mappo.rollout import rollout
 from jaxuav.mappo.trainer import Trainer
 from jaxuav.mappo.update import loss_fn, make_batch
@@ -172,7 +172,7 @@ def test_conditioned_run_records_and_resumes_exactly(conditioned_run, tmp_path, 
 def test_a_grid_of_weights_compiles_once_and_changes_the_policy(conditioned_run):
     policy = Policy.load(conditioned_run)
     env, params = make_env(policy.config), policy.config.env_params()
-    grid = parse_grid("3")
+    grid = parse_grid("3", 3)
     before = rollouts._rollout_stats._cache_size()
     points = fly(policy, env, params, grid, jax.random.key(7), EPISODES)
     assert rollouts._rollout_stats._cache_size() - before <= 1

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from conftest import train_in_one_program
+from jaxuav.algorithms import make_algorithm
 from jaxuav.config import load
 from jaxuav.evaluation.summary import mean_ci
 from jaxuav.policy import Policy
@@ -30,7 +31,7 @@ TIME, COVERAGE = [0.9, 0.05, 0.05], [0.05, 0.05, 0.9]
 def test_changing_the_weights_at_evaluation_changes_behaviour_as_asked():
     config = load(None, EASY)
     state, _ = train_in_one_program(config)
-    policy = Policy(config, state.params["actor"], 3)
+    policy = Policy(config, make_algorithm(config).actor_spec(), state.params["actor"])
     env, params = make_env(config), config.env_params()
     key = jax.random.key(9)  # the same 1,000 scenarios at both weights: paired differences
     fast = policy.rollout(env, params, key, 1000, weights=TIME, shielded=False)

@@ -20,8 +20,9 @@ def mean_ci(x: np.ndarray) -> dict:
 
 
 def summarise(stats: dict, env, params, report: Callable[..., dict] | None = None) -> dict:
-    """Means and CIs over the episodes of `rollout_stats(env, ...)`; report(stats, env, params)
-    adds (or refines) env-specific entries."""
+    """Means and CIs over the episodes of `rollout_stats(env, ...)`. report(stats, env, params)
+    gives env-specific entries: per-episode arrays (summarised as mean and CI here), or single
+    numbers and None (kept as they are)."""
     components = np.asarray(stats["components"])
     out = {
         "return": mean_ci(stats["return"]),
@@ -36,5 +37,6 @@ def summarise(stats: dict, env, params, report: Callable[..., dict] | None = Non
         "episodes": int(len(stats["return"])),
     }
     if report is not None:
-        out.update(report(stats, env, params))
+        out.update({k: mean_ci(v) if isinstance(v, np.ndarray) and v.ndim else v
+                    for k, v in report(stats, env, params).items()})
     return out

@@ -6,11 +6,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from jaxuav.evaluation.summary import mean_ci
-
 
 def report(stats: dict, env, params) -> dict:
-    """Entries of `summarise` for per-episode statistics of a UAV env (or a wrapper of one)."""
+    """Entries of `summarise` for per-episode statistics of a UAV env (or a wrapper of one):
+    per-episode arrays (the summary gives their mean and CI), or single numbers, or None
+    where there is nothing to measure."""
     num_uavs, dt = env.num_agents, float(params.dt)
     arrival = np.where(stats["arrival_step"] >= 0, stats["arrival_step"] * dt, np.nan)
     arrived_any = np.isfinite(arrival).any(-1)
@@ -18,12 +18,11 @@ def report(stats: dict, env, params) -> dict:
     causes = {c: stats[f"crash_{c}"] / num_uavs for c in ("ground", "obstacle", "uav")}
     still = 1.0 - stats["arrivals"] - stats["crashes"]
     return {
-        **{f"crash_rate_{c}": mean_ci(rate) for c, rate in causes.items()},
-        "still_flying_rate": mean_ci(still),
-        "path_length_m": mean_ci(stats["path_length"].mean(-1)),
-        "time_to_target_s": mean_ci(np.nanmean(arrival[arrived_any], -1))
-        if arrived_any.any() else None,
-        "geofence_contacts": mean_ci(stats["fence_contacts"]),
+        **{f"crash_rate_{c}": rate for c, rate in causes.items()},
+        "still_flying_rate": still,
+        "path_length_m": stats["path_length"].mean(-1),
+        "time_to_target_s": np.nanmean(arrival[arrived_any], -1) if arrived_any.any() else None,
+        "geofence_contacts": stats["fence_contacts"],
         "min_separation_m": float(np.nanmin(finite_sep)) if np.isfinite(finite_sep).any()
         else None,
     }

@@ -1,0 +1,1 @@
+"""MAPPO (CTDE and independent PPO): agent, rollout, GAE, losses, update and the trainer."""
