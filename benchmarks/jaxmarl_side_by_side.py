@@ -13,7 +13,7 @@ Each side compiles its training program (timed apart), runs it once to warm up, 
 --updates updates in its lax.scan, with its per-update logging callback. Its command-line and
 logging libraries (hydra, omegaconf, wandb) are replaced by no-op stand-ins when they are not
 installed: they only parse its config and log, and its config disables wandb. For jaxuav the
-program is a chunk of --updates updates (`runner.Chunk`, as training runs them).
+program is a chunk of --updates updates (`jaxuav.host.compiled.Chunk`, as training runs them).
 
     git clone https://github.com/FLAIROx/JaxMARL
     python benchmarks/jaxmarl_side_by_side.py --script JaxMARL/baselines/MAPPO/mappo_rnn_mpe.py

@@ -35,7 +35,8 @@ import numpy as np
 
 from jaxuav import config as jconfig
 from jaxuav import pareto, rundir
-from jaxuav.front import OBJECTIVES, fly
+from jaxuav.front import fly
+from jaxuav.envs.uav import UAVEnv
 from jaxuav.policy import Policy
 from jaxuav.registry import make_env
 from jaxuav.host.session import run
@@ -162,7 +163,7 @@ def figure(records: dict, seed: int, path_2d: Path, path_3d: Path) -> None:
         if f"{name}-s{seed}" in records:
             sets[f"{label} (15 ω)"] = _at(records[f"{name}-s{seed}"]["points"], EVAL_GRID)
     if sets:
-        pareto.plot_front(sets, path_2d, path_3d, OBJECTIVES,
+        pareto.plot_front(sets, path_2d, path_3d, UAVEnv.reward_components,
                           title=f"Objective returns at each ω, training seed {seed}")
 
 

@@ -24,6 +24,7 @@ from jaxuav.baselines import reference_policy
 from jaxuav.evaluation.summary import mean_ci, summarise
 from jaxuav.evaluation import rollout_stats
 from jaxuav.policy import Policy
+from jaxuav import registry
 from jaxuav.registry import make
 from jaxuav.envs.uav.safety import Shielded, shield_rates
 from common import default_out, write_results  # benchmarks/common.py
@@ -33,14 +34,14 @@ SCENES = ("UAV-v0", "UAV-dense-v0", "UAV-windy-v0", "UAV-8-v0")
 
 def rows_for(run: Policy, trained: Policy | None, env, params) -> dict:
     """{row name: (policy_fn, initial carry, env to fly in)}."""
-    shielded = Shielded(env, run.config.shield_params())
+    shielded = run.shielded_env(env)
     hidden = run.init_hidden(env.num_agents)
     rows = {"policy": (run.rollout_fn(), hidden, env),
             "policy + filter": (run.rollout_fn(), hidden, shielded)}
     if trained is not None:
         rows["trained with filter, flown without"] = (trained.rollout_fn(), hidden, env)
         rows["trained with filter, + filter"] = (
-            trained.rollout_fn(), hidden, Shielded(env, trained.config.shield_params()))
+            trained.rollout_fn(), hidden, trained.shielded_env(env))
     reference = reference_policy(env, params)
     rows["reference"] = (reference, None, env)
     rows["reference + filter"] = (reference, None, shielded)
@@ -70,7 +71,7 @@ def main() -> None:
         for name, (fn, carry, flown) in rows_for(run, trained, env, params).items():
             t0 = time.perf_counter()
             stats = rollout_stats(flown, fn, key, args.episodes, params, init_carry=carry)
-            r = summarise(stats, env.num_agents, float(params.dt))
+            r = summarise(stats, flown, params, registry.spec(scene).report)
             if isinstance(flown, Shielded):
                 r["shield"] = shield_rates(stats)
             r["wall_s"] = time.perf_counter() - t0

@@ -25,7 +25,8 @@ _EXPORTS = {  # name: (module, attribute)
     "make_train": ("jaxuav.mappo.trainer", "make_train"),
     "make_algorithm": ("jaxuav.algorithms", "make_algorithm"),
     "run": ("jaxuav.host.session", "run"),
-    "evaluate": ("jaxuav.evaluate", "evaluate"),
+    # Not "evaluate": importing the command module jaxuav.evaluate binds that name to it.
+    "evaluate_run": ("jaxuav.evaluate", "evaluate"),
     "Policy": ("jaxuav.policy", "Policy"),
     "Config": ("jaxuav.config", "Config"),
     "ConfigError": ("jaxuav.config", "ConfigError"),

@@ -4,6 +4,7 @@ runs or is written (exit 2), with a message that names the argument and what is 
 from __future__ import annotations
 
 import argparse
+import math
 
 
 def _int_at_least(low: int):
@@ -22,3 +23,24 @@ def _int_at_least(low: int):
 
 positive_int = _int_at_least(1)
 non_negative_int = _int_at_least(0)
+
+
+def _number_at_least(low: float, strict: bool):
+    word = ">" if strict else ">="
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number {word} {low:g}, got {text!r}")
+        if not math.isfinite(value) or (value <= low if strict else value < low):
+            raise argparse.ArgumentTypeError(f"must be a finite number {word} {low:g}, "
+                                             f"got {text}")
+        return value
+
+    parse.__name__ = f"number {word} {low:g}"
+    return parse
+
+
+positive_float = _number_at_least(0.0, strict=True)
+non_negative_float = _number_at_least(0.0, strict=False)

@@ -78,6 +78,11 @@ def evaluate(run_dir: str | Path, episodes: int = 1000, step: int | None = None,
     omega = policy.weights(weights)  # a malformed ω is refused before anything is flown
     changed = list(overrides) + (
         [f"env.{registry.spec(config.env.id).agents_key}={num_uavs}"] if num_uavs else [])
+    refused = [o.split("=")[0] for o in changed if not o.startswith("env.")]
+    if refused:
+        raise ConfigError([f"{k}: evaluation changes the env only (env.* keys); the networks "
+                           f"and the training are the checkpoint's (train a new run instead)"
+                           for k in refused])
     if changed:
         config = override(config, changed)
     spec = registry.spec(config.env.id)

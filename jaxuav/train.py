@@ -26,7 +26,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", help="TOML config file (see configs/)")
     ap.add_argument("--out", help="run directory (default: runs/<time>)")
     ap.add_argument("--resume", metavar="RUN_DIR", help="continue a run from its checkpoint")
-    ap.add_argument("--max-updates", type=positive_int, metavar="N",
+    ap.add_argument("--max-updates", type=non_negative_int, metavar="N",
                     help="stop (with a checkpoint) after N more updates; resume later")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     ap.add_argument("--help-config", nargs="?", const="UAV-v0", metavar="ENV_ID",

@@ -64,7 +64,7 @@ def die_in(delay: float):
 
 def install(point: str, n: int, delay: float) -> None:
     from jaxuav import checkpoint, rundir
-from jaxuav.host import session as runner
+    from jaxuav.host import session as runner
 
     if point in ("compile", "chunk"):
         nth_call(runner.Chunk, "__init__" if point == "compile" else "__call__", n,

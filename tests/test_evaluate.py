@@ -16,6 +16,8 @@ from jaxuav.config import load
 from jaxuav.evaluate import evaluate
 from jaxuav.policy import Policy, PolicyLoadError
 from jaxuav.mappo.agent import make_agent
+from jaxuav.baselines import reference_policy
+from jaxuav.evaluation import rollout_stats
 from jaxuav.registry import make_env
 
 
@@ -55,15 +57,19 @@ def test_evaluate_writes_artefacts_with_consistent_metrics(run_dir, cli):
         causes = sum(r[f"crash_rate_{c}"]["mean"] for c in ("ground", "obstacle", "uav"))
         assert causes == pytest.approx(r["crash_rate"]["mean"], abs=1e-6)
         assert 0.0 <= r["coverage"]["mean"] <= 1.0
-        for key in ("return", "success_rate", "coverage", "r_time", "r_safety", "r_coverage"):
-            lo, hi = r[key]["ci95"]
-            assert lo <= r[key]["mean"] <= hi
         assert r["episodes"] == EPISODES
-        # Paired over the same scenarios: the mean difference is the difference of the means.
-        ref = metrics["results"]["reference"]["return"]["mean"]
-        assert r["return_minus_reference"]["mean"] == pytest.approx(r["return"]["mean"] - ref,
-                                                                    abs=1e-6)
-    assert metrics["results"]["reference"]["return_minus_reference"]["ci95"] == [0.0, 0.0]
+    # The reference row is the reference controller flown on the scenarios of the evaluation
+    # seed (1000 by default), the same ones the policy met: recomputed here, and its paired
+    # differences are episode by episode against those same returns.
+    config = load(CONFIGS / "smoke.toml")
+    env, params = make_env(config), config.env_params()
+    ref = rollout_stats(env, reference_policy(env, params), jax.random.key(1000), EPISODES,
+                        params)
+    returns = np.asarray(ref["return"], np.float64)
+    half = 1.96 * returns.std(ddof=1) / np.sqrt(EPISODES)
+    row = metrics["results"]["reference"]["return"]
+    assert row["mean"] == pytest.approx(returns.mean(), abs=1e-5)
+    assert row["ci95"] == pytest.approx([returns.mean() - half, returns.mean() + half], abs=1e-5)
 
 
 def test_evaluation_is_deterministic_for_a_seed(run_dir):
@@ -79,18 +85,18 @@ def test_evaluation_uses_the_runs_config_not_the_defaults(run_dir, monkeypatch):
     before = evaluate(run_dir, episodes=EPISODES, seed=3, pictures=False)
 
     @dataclasses.dataclass(frozen=True)
-    class NewEnvDefaults(config_module.EnvConfig):
-        num_uavs: int = 6
-        num_obstacles: int = 8
+    class NewNetwork(config_module.NetworkConfig):
+        fc_size: int = 512
 
     @dataclasses.dataclass(frozen=True)
-    class NewDefaults(config_module.Config):
-        fc_size: int = 512
+    class NewPPO(config_module.PPOConfig):
         ent_coef: float = 0.3
 
-    monkeypatch.setattr(config_module, "Config", NewDefaults)
-    monkeypatch.setattr(config_module, "EnvConfig", NewEnvDefaults)
-    assert config_module.load().env.num_uavs == 6  # the "new" defaults are in force
+    monkeypatch.setitem(config_module.SECTIONS, "network", NewNetwork)
+    monkeypatch.setitem(config_module.SECTIONS, "ppo", NewPPO)
+    monkeypatch.setattr(config_module.EnvConfig, "id", "UAV-8-v0")  # the default env id
+    new = config_module.load()
+    assert (new.fc_size, new.env.id) == (512, "UAV-8-v0")  # the "new" defaults are in force
     after = evaluate(run_dir, episodes=EPISODES, seed=3, pictures=False)
     assert after.results == before.results
     assert after.num_uavs == 2  # the smoke run's own

@@ -9,9 +9,10 @@ import pytest
 
 import jaxuav
 from jaxuav import cli
-from jaxuav.config import load, shipped_configs
+from jaxuav.config import Config, from_dict, load, shipped_configs
 
-HOST_LAYER = ("jaxuav.runner", "jaxuav.train", "jaxuav.evaluate", "jaxuav.cli", "jaxuav.demo")
+HOST_LAYER = ("jaxuav.host", "jaxuav.train", "jaxuav.evaluate", "jaxuav.cli", "jaxuav.demo",
+              "jaxuav.experiments")
 
 
 def test_library_modules_never_import_the_host_layer():
@@ -27,8 +28,11 @@ def test_library_modules_never_import_the_host_layer():
 def test_public_names_resolve_and_version_is_single_sourced():
     from importlib.metadata import version
 
-    for name in jaxuav.__all__:
-        assert getattr(jaxuav, name) is not None, name
+    import importlib
+
+    for name, (module, attribute) in jaxuav._EXPORTS.items():  # each is its module's own
+        assert getattr(jaxuav, name) is getattr(importlib.import_module(module), attribute)
+    assert set(jaxuav.__all__) == {"__version__", *jaxuav._EXPORTS}
     assert version("jaxuav") == jaxuav.__version__
     env, params = jaxuav.make("UAV-8-v0")
     assert env.num_agents == 8 and isinstance(env, jaxuav.MultiAgentEnv)
@@ -37,10 +41,13 @@ def test_public_names_resolve_and_version_is_single_sourced():
 def test_shipped_configs_load_by_name_and_scenarios_set_defaults():
     assert {"default", "paper", "smoke"} <= set(shipped_configs())
     assert load("paper").ent_coef == 0.1
-    windy = load(None, ["env.scenario=UAV-windy-v0", "env.wind_std=0.5"])
+    windy = load(None, ["env.id=UAV-windy-v0", "env.wind_std=0.5"])
     assert windy.env_params().wind_std == 0.5  # the key overrides the scenario's 1.0
     assert windy.env_params().wind_mean.tolist() == pytest.approx([0.3, 0.0, 0.0])
-    assert load(None, ["env.scenario=UAV-8-v0"]).env.num_uavs == 8
+    assert jaxuav.make_env(load(None, ["env.id=UAV-8-v0"])).num_agents == 8
+    # A config saved before env ids (env.scenario and every shape key) is the same config.
+    old = {"scenario": "UAV-8-v0", "num_uavs": 8, "num_obstacles": 8, "params": {}}
+    assert from_dict({**Config().to_dict(), "env": old}) == load(None, ["env.id=UAV-8-v0"])
 
 
 def test_jaxuav_command_dispatches(capsys):

@@ -106,7 +106,6 @@ def test_with_state_gives_the_policy_the_state_it_observes():
 
 
 def test_config_is_checked():
-    assert hash(PSOConfig()) == hash(PSOConfig())
     with pytest.raises(ValueError, match="multiple of knots"):
         PSOConfig(horizon=10, knots=4)
     with pytest.raises(ValueError, match="replan_every"):

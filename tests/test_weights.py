@@ -116,8 +116,8 @@ def test_fixed_weights_vector_critic_equals_scalar_critic_on_the_actor(vector_ro
     # actor loss and actor gradients. The critic loss is the sum over components of each
     # component's clipped squared error (the scalar critic: of the weighted sum).
     config, trainer, state, tr, last = vector_rollout
-    config = dataclasses.replace(config, normalize_advantages=True)
-    scalar_config = dataclasses.replace(config, value_head="scalar")
+    config = config.replace(normalize_advantages=True)
+    scalar_config = config.replace(value_head="scalar")
     scalar_trainer = Trainer(scalar_config)
     scalar_params = {"actor": state.params["actor"],
                      "critic": fresh_state(scalar_trainer).params["critic"]}

@@ -1,7 +1,8 @@
 """The multi-agent env contract: what the trainer, the auto-reset wrapper and evaluation use.
 
 Any object with these members trains with `make_train(config, env=..., env_params=...)` and
-evaluates with `rollout_stats`; nothing else of `UAVEnv` is read. Functional, in the gymnax
+evaluates with `rollout_stats`; registered (`jaxuav.registry`), it trains, evaluates and loads
+through every command. Nothing else of an env is read. Functional, in the gymnax
 style: state and params are explicit pytrees, every method is pure (jit, vmap and scan work),
 and the constructor takes only the integers that fix array shapes.
 
@@ -10,6 +11,11 @@ R = len(reward_components).
 
     reset(key, params) -> (obs (N, O) float32, state)
     step(key, state, action (N, A), params) -> (obs, state, reward (N,), done (N,), info)
+        reward: the team reward, the same for every agent. jaxuav trains cooperative teams
+                (MAPPO's centralised critic values the team): the rollout and the auto-reset
+                wrapper read agent 0's entry, and info["reward_components"] likewise. An env
+                whose agents are rewarded separately must give each agent the team's (mean)
+                reward, as `from_jaxmarl` does; per-agent rewards are not supported.
         info holds at least:
           "terminated", "truncated"  () bool: the episode ended (truncated: by its time limit,
                                      so values bootstrap from the final observation);
@@ -20,7 +26,9 @@ R = len(reward_components).
     observe(state, params) -> (N, O)
     global_state(state, params) -> (N, C): the centralised critic's input
     active(state) -> (N,) bool: agents still in play (their actions matter)
-    check_params(params) -> list[str]: problems with params for these shapes (empty if none)
+    check_params(params) -> list[str]: problems with params for these shapes, each
+                       "field: ..." (empty if none); a constructor raises ValueError with
+                       one "argument: ..." problem per line
     default_params, num_agents, obs_size, action_size, global_state_size,
     reward_components (names), episode_metrics ({name: EpisodeMetric}),
     observation_spec(params), action_spec(params), global_state_spec(params) -> ArraySpec

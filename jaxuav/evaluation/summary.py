@@ -37,6 +37,6 @@ def summarise(stats: dict, env, params, report: Callable[..., dict] | None = Non
         "episodes": int(len(stats["return"])),
     }
     if report is not None:
-        out.update({k: mean_ci(v) if isinstance(v, np.ndarray) and v.ndim else v
+        out.update({k: v if v is None else mean_ci(v) if np.ndim(v) else float(v)
                     for k, v in report(stats, env, params).items()})
     return out

@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 from jaxuav import rundir
+from jaxuav.commands import non_negative_float, positive_float, positive_int
 from jaxuav.config import ConfigError
 from jaxuav.experiments import EXPERIMENTS
 from jaxuav.experiments.cells import CellFailed, current_spec
@@ -30,7 +31,7 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("name", help="the experiment (or 'all')")
     ap.add_argument("--quick", action="store_true",
                     help="tiny runs (the smoke config), 2 seeds: minutes, same code path")
-    ap.add_argument("--seeds", type=int, help="seeds per config (default: each experiment's "
+    ap.add_argument("--seeds", type=positive_int, help="seeds per config (default: each experiment's "
                                               "minimum; 2 with --quick)")
     ap.add_argument("--out", help="results folder (default runs/experiments, or "
                                   "runs/experiments-quick with --quick)")
@@ -42,11 +43,11 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
                     help="run the cells as tasks on a Ray cluster: 'local' (start one here), "
                          "'auto' (the one `ray start` runs here) or HOST:PORT; --out must be "
                          "on storage every node sees (needs the ray extra)")
-    ap.add_argument("--ray-timeout", type=float, default=30.0, metavar="S",
+    ap.add_argument("--ray-timeout", type=positive_float, default=30.0, metavar="S",
                     help="seconds to wait for the Ray cluster at ADDRESS to answer (default 30)")
-    ap.add_argument("--cell-cpus", type=float, default=1.0, metavar="N",
+    ap.add_argument("--cell-cpus", type=positive_float, default=1.0, metavar="N",
                     help="CPUs each cell's task asks of Ray (default 1)")
-    ap.add_argument("--cell-gpus", type=float, default=0.0, metavar="N",
+    ap.add_argument("--cell-gpus", type=non_negative_float, default=0.0, metavar="N",
                     help="GPUs each cell's task asks of Ray (default 0)")
     args = ap.parse_args(argv)
     known = [*EXPERIMENTS, "all"]

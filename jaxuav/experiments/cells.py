@@ -49,16 +49,24 @@ NAME_ALIASES = {"env.id": "env.scenario"}
 
 
 def changed_keys(config: jconfig.Config, base: jconfig.Config) -> dict:
-    """{dotted key: value} where `config` differs from `base`, the seed left out. An env id
-    implies its own keyword arguments and params, which a config does not repeat."""
+    """{dotted key: value} where `config` differs from `base`, the seed left out, and the
+    values a changed env id implies left out too (its name says them). The env's keyword
+    arguments are compared at their effective values (a config stores only those that differ
+    from its id's)."""
     def flat(c):
         tree = jconfig.flatten(c.to_dict())
         params = tree.pop("env.params")
+        kwargs = registry.spec(c.env.id).constructor_defaults()
+        tree = {**{f"env.{k}": v for k, v in kwargs.items()}, **tree}
         tree = {NAME_ALIASES.get(k, k): v for k, v in tree.items()}
         return {**tree, **{f"env.{k}": v for k, v in params.items()}}
 
     a, b = flat(config), flat(base)
-    return {k: v for k, v in sorted(a.items()) if k != "seed" and b.get(k) != v}
+    spec = registry.spec(config.env.id)
+    implied = {f"env.{k}": v for k, v in {**spec.kwargs, **spec.params}.items()} \
+        if config.env.id != base.env.id else {}
+    return {k: v for k, v in sorted(a.items())
+            if k != "seed" and b.get(k) != v and implied.get(k, object()) != v}
 
 
 def train_cell(base: jconfig.Config, overrides: list[str], seed: int, episodes: int) -> Cell:
