@@ -6,7 +6,7 @@ by a reduction returns wrong values once the vmapped axis is large (upstream jax
 XLA:CPU's YNNPACK reduction fusion, new in that release). pyproject.toml excludes it, but an
 environment can still hold it (pinned by another package, or installed with --no-deps), so
 importing jaxuav checks the installed versions without importing JAX and warns once.
-`tests/test_jax_release.py` checks the pattern itself, and jaxuav's own env step and training
+`tests/package/test_jax_release.py` checks the pattern itself, and jaxuav's own env step and training
 update at a batch above the breaking size, on whatever JAX is installed.
 """
 

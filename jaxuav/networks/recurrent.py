@@ -14,7 +14,7 @@ derivatives come from the saved activations, so the backward loop evaluates no s
 CPU (benchmarks/recurrent_core.py), a GRU(128)'s forward and backward over 128 steps x 12
 sequences (whole-rollout training at JaxMARL's sizes) ran 2.2x faster than autodiff, the
 default LSTM(64) at 10 steps x 320 sequences 1.4x; the gradients agree with autodiff's to
-float rounding (tests/test_train.py).
+float rounding (tests/mappo/test_train.py).
 """
 
 from __future__ import annotations

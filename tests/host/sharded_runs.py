@@ -13,7 +13,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).parent))
+sys.path.insert(0, str(Path(__file__).parents[1]))  # tests/, for conftest
 from conftest import final_arrays, metric_rows  # noqa: E402
 from jaxuav import config as jconfig  # noqa: E402
 from jaxuav.host import session as runner  # noqa: E402

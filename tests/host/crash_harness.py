@@ -64,6 +64,7 @@ def die_in(delay: float):
 
 def install(point: str, n: int, delay: float) -> None:
     from jaxuav import checkpoint, rundir
+    from jaxuav.host import report
     from jaxuav.host import session as runner
 
     if point in ("compile", "chunk"):
@@ -74,7 +75,7 @@ def install(point: str, n: int, delay: float) -> None:
     elif point == "saved":
         nth_call(checkpoint, "save", n, after=die)
     elif point == "finish":
-        nth_call(runner, "_finish", n, before=die_in(delay))
+        nth_call(report, "finish", n, before=die_in(delay))
     elif point == "metrics":
         def torn_append(log, rows):
             text = "".join(__import__("json").dumps(r) + "\n" for r in rows)

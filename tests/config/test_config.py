@@ -69,7 +69,7 @@ def test_defaults_are_the_default_file_and_round_trip():
 
 def test_every_shipped_config_loads():
     import pathlib
-    paths = sorted((pathlib.Path(__file__).parent.parent / "configs").glob("*.toml"))
+    paths = sorted((pathlib.Path(__file__).resolve().parents[2] / "configs").glob("*.toml"))
     assert len(paths) >= 3  # found wherever pytest runs from
     for path in paths:
         load(path)
