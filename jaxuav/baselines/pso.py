@@ -166,7 +166,7 @@ def plan_return(env, params: EnvParams, state: EnvState, knots: jax.Array, key: 
     return jnp.sum(gained)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.lru_cache(maxsize=32)
 def _solver(num_particles: int, num_dims: int):
     """One evosax PSO per swarm shape: its ask/tell are jitted with the instance as a static
     argument, so reusing it reuses their traces. (Imported here: evosax loads all its
@@ -241,7 +241,7 @@ def plan(env, params: EnvParams, state: EnvState, key: jax.Array,
     return _optimise(env, config, params, state, key, warm_start)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.lru_cache(maxsize=32)
 def _replanner(env, config: PSOConfig) -> Callable:
     """replan(due, params, state, key, current) -> plan (K, N, 3): a fresh plan warm-started
     from current shifted by replan_every where due, current otherwise.
@@ -279,7 +279,7 @@ def _replanner(env, config: PSOConfig) -> Callable:
     return replan
 
 
-@functools.lru_cache(maxsize=None)
+@functools.lru_cache(maxsize=32)
 def _policy(env, config: PSOConfig) -> Callable:
     """One function object per (env shapes, config), so compiled rollouts are reused."""
     replan = _replanner(env, config)

@@ -235,7 +235,7 @@ def reference_action(obs: jax.Array, params: EnvParams, num_neighbours: int = 3,
     return jnp.clip(jnp.concatenate([horizontal, command[..., 2:]], -1), -1.0, 1.0)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.lru_cache(maxsize=32)
 def _policy(num_neighbours: int, num_obstacles_observed: int, num_rays: int) -> Callable:
     """One function object per slot layout, so compiled rollouts are reused."""
     def policy(params: EnvParams, config: ReferenceConfig, key: jax.Array, obs: jax.Array):
@@ -260,7 +260,7 @@ def random_action(key: jax.Array, obs: jax.Array, action_size: int = 3) -> jax.A
     return jax.random.uniform(key, (*obs.shape[:-1], action_size), minval=-1.0, maxval=1.0)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.lru_cache(maxsize=32)
 def random_policy(action_size: int) -> Callable:
     """policy_fn(key, obs) of uniform random actions for an env's action size (one function
     object per size, so rollouts of it compile once)."""

@@ -1,0 +1,36 @@
+"""The committed records stay readable by this version: experiment cells (their specs and
+names), their policy files (written before actor specs), and the reports made from them."""
+
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from jaxuav.experiments.__main__ import main as experiments
+from jaxuav.policy import Policy
+from jaxuav.registry import make
+
+ROOT = Path(__file__).resolve().parents[2]
+CELLS = ROOT / "benchmarks" / "results" / "experiments"
+
+
+@pytest.mark.parametrize("name", ["rnn-placement", "ctde-vs-independent"])
+def test_committed_cells_give_the_committed_report(tmp_path, name):
+    """Every cell is found under its committed name with a matching spec (no cell is
+    missing or refused), and the report made from them is the committed one, byte for byte."""
+    assert experiments([name, "--report", "--out", str(CELLS), "--report-dir",
+                        str(tmp_path)]) == 0
+    made = (tmp_path / name / "results.md").read_text()
+    assert made == (ROOT / "docs" / "experiments" / name / "results.md").read_text()
+
+
+def test_a_committed_policy_file_flies():
+    """A policy file of the first format (no actor spec: derived from its config)."""
+    policy = Policy.from_file(CELLS / "cells" / "base-s0" / "policy.msgpack")
+    env, params = make(policy.config.env.id)
+    assert (policy.spec.obs_size, policy.spec.cell) == (env.obs_size, "lstm")
+    obs, _ = env.reset(jax.random.key(0), params)
+    action, _ = policy.act(obs, policy.init_hidden(env.num_agents),
+                           jax.numpy.ones(env.num_agents, bool), shielded=False)
+    assert action.shape == (env.num_agents, 3) and np.all(np.abs(np.asarray(action)) <= 1)
