@@ -11,7 +11,8 @@ would not pay on a CPU, where 1,000 episodes already fill the cores; the loop is
       success, crashes and coverage; per policy set the non-dominated points, the hypervolume
       (objectives min-max normalised over every set shown, reference point 10% of each range
       below the worst point; see `jaxuav.pareto`) and the expected utility;
-  front.md: the same as tables; front_2d.png, front_3d.png: the fronts.
+  front.md: the same as tables; front_2d.png, front_3d.png: the fronts (for an env of three
+      objectives, as the UAV world's).
 """
 
 from __future__ import annotations
@@ -120,9 +121,10 @@ def evaluate_front(run_dir, grid: np.ndarray | str | int, episodes: int = 1000,
     out.mkdir(parents=True, exist_ok=True)
     rundir.write_json(out / "front.json", front)
     rundir.write_atomic(out / "front.md", format_front(front))
-    pareto.plot_front({name: np.array([p["objectives"] for p in pts])
-                       for name, pts in sets.items()}, out / "front_2d.png",
-                      out / "front_3d.png", objectives, title=f"Pareto front of {run_dir}")
+    if len(objectives) == 3:  # the figures draw three objectives (the UAV world's)
+        pareto.plot_front({name: np.array([p["objectives"] for p in pts])
+                           for name, pts in sets.items()}, out / "front_2d.png",
+                          out / "front_3d.png", objectives, title=f"Pareto front of {run_dir}")
     return front
 
 
