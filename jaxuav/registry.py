@@ -19,6 +19,9 @@ import inspect
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping
 
+from jaxuav.envs.rendezvous import RendezvousEnv
+from jaxuav.envs.uav import UAVEnv
+
 
 @dataclass(frozen=True)
 class EnvSpec:
@@ -142,27 +145,10 @@ def shield_of(env_id: str):
 
 
 # ------------------------------------------------------------------------------ the envs
-def _uav(**kwargs):
-    from jaxuav.envs.uav import UAVEnv
-
-    return UAVEnv(**kwargs)
-
-
-_uav.__signature__ = inspect.signature(
-    lambda num_uavs=4, num_obstacles=8, grid_size=20, num_neighbours=3,
-    num_obstacles_observed=3, patch_half=2, num_rays=16: None)
-
-
 def _uav_report(stats, env, params):
     from jaxuav.envs.uav.summary import report
 
     return report(stats, env, params)
-
-
-def _rendezvous(num_agents: int = 3):
-    from jaxuav.envs.rendezvous import RendezvousEnv
-
-    return RendezvousEnv(num_agents)
 
 
 def _simple_spread(num_agents: int = 3, num_landmarks: int = 3, local_ratio: float = 0.5):
@@ -174,7 +160,7 @@ def _simple_spread(num_agents: int = 3, num_landmarks: int = 3, local_ratio: flo
                         local_ratio=local_ratio)
 
 
-_UAV = dict(make=_uav, report=_uav_report, viewer="jaxuav.envs.uav.viewer:draw_episodes",
+_UAV = dict(make=UAVEnv, report=_uav_report, viewer="jaxuav.envs.uav.viewer:draw_episodes",
             shield="jaxuav.envs.uav.safety:UAV_SHIELD",
             planners={"reference": "jaxuav.baselines.reference:reference_policy"},
             agents_key="num_uavs")
@@ -188,7 +174,7 @@ register(EnvSpec("UAV-8-v0", **_UAV, kwargs={"num_uavs": 8}, about="8 UAVs"))
 register(EnvSpec("UAV-reduced-sensing-v0", **_UAV, kwargs={"num_rays": 0},
                  params={"sensing_radius": 20.0},
                  about="no range rays and a 20 m sensing radius"))
-register(EnvSpec("Rendezvous-v0", _rendezvous, kwargs={"num_agents": 3},
+register(EnvSpec("Rendezvous-v0", RendezvousEnv, kwargs={"num_agents": 3},
                  about="3 point masses in 2D meet at a common point"))
 register(EnvSpec("MPE-simple-spread-v3", _simple_spread, requires="jaxmarl",
                  about="JaxMARL's MPE simple_spread (continuous actions) through from_jaxmarl"))

@@ -184,6 +184,7 @@ def test_bad_inputs_raise(uav):
         from_jaxmarl(LogWrapper(spread()))  # wrappers auto-reset inside step
 
 
+@pytest.mark.slow
 @pytest.mark.xla_defaults
 def test_jaxuav_trainer_learns_mpe_spread():
     """Feed-forward MAPPO (rnn=none, the cheapest to compile) on simple_spread: the mean team

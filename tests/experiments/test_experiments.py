@@ -22,7 +22,7 @@ FIGURES = {"ctde-vs-independent": "ctde-vs-independent.png",
 
 
 @pytest.fixture(scope="module")
-def quick(tmp_path_factory):
+def quick(tmp_path_factory):  # minutes: the tests that use it are marked slow
     """Every experiment at --quick size, into one results folder (cells are shared), as a
     user runs it (compiled with the suite's flags, which it inherits)."""
     out = tmp_path_factory.mktemp("experiments")
@@ -44,6 +44,7 @@ def _intervals(tree):
             yield from _intervals(v)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(EXPERIMENTS))
 def test_quick_writes_every_table_and_figure(quick, name):
     report = quick / name
@@ -55,6 +56,7 @@ def test_quick_writes_every_table_and_figure(quick, name):
     assert list(_intervals(data)), f"{name}: no confidence intervals reported"
 
 
+@pytest.mark.slow
 def test_quick_tables_hold_every_promised_row(quick):
     ctde = json.loads((quick / "ctde-vs-independent" / "results.json").read_text())
     assert len(ctde["table"]) == 4 and all(v == 2 for v in ctde["seeds"].values())
@@ -79,6 +81,7 @@ def test_quick_tables_hold_every_promised_row(quick):
                                                 "PSO re-plan")}
 
 
+@pytest.mark.slow
 def test_a_rerun_skips_finished_cells_and_report_reads_them(quick, capsys):
     assert main(["ctde-vs-independent", "--quick", "--out", str(quick)]) == 0
     out = capsys.readouterr().out
@@ -86,6 +89,7 @@ def test_a_rerun_skips_finished_cells_and_report_reads_them(quick, capsys):
     assert main(["test-stage", "--quick", "--out", str(quick), "--report"]) == 0
 
 
+@pytest.mark.slow
 def test_foreign_folders_and_unknown_names_are_refused(quick, capsys):
     (quick / "planning-speed" / "manifest.json").write_text(
         json.dumps({**json.loads((quick / "planning-speed" / "manifest.json").read_text()),

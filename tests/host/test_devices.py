@@ -30,12 +30,14 @@ def close(gap: dict) -> bool:
     return gap["same_keys"] and all(gap[k] <= tol for k, tol in TOLERANCE.items())
 
 
+@pytest.mark.slow
 def test_sharded_training_equals_one_device(found):
     assert found["devices"] == 4
     assert close(found["four_vs_one"]), found["four_vs_one"]
     assert close(found["vmapped_seeds"]), found["vmapped_seeds"]
 
 
+@pytest.mark.slow
 def test_a_checkpoint_resumes_on_another_device_count(found):
     for case in ("4_then_1", "1_then_2"):
         assert close(found[case]), (case, found[case])

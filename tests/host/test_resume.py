@@ -77,6 +77,7 @@ def _copy(run_dir, tmp_path):
     return dst
 
 
+@pytest.mark.slow
 def test_resume_in_a_fresh_process_is_exact(finished_run, tmp_path, cli):
     split = tmp_path / "split"
     first = cli("train", *SMOKE, "--out", split, "total_timesteps=4096", "keep_checkpoints=3",

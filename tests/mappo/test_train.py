@@ -181,6 +181,7 @@ def test_make_train_accepts_a_uav_env_of_other_shapes():
     assert np.isfinite(np.asarray(metrics["value_loss"])).all()
 
 
+@pytest.mark.slow
 def test_trains_and_evaluates_another_env_of_the_contract():
     """A 2D rendezvous env sharing no code with UAVEnv, with 2 actions and 2 reward components:
     it trains (and learns to meet), and the policy object evaluates it."""

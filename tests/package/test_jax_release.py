@@ -36,6 +36,7 @@ def found(tmp_path_factory):
     return json.loads((out / "found.json").read_text())
 
 
+@pytest.mark.slow
 def test_vmapped_matrix_vector_product_then_sum_is_compiled_right(found):
     """Upstream's reproducer: jit against eager at 32,769 rows (0.10.2: the last row's
     1073741824 comes out as 1071645696)."""
@@ -54,11 +55,13 @@ def assert_agree(found: dict, check: str, tolerance: float, what: str) -> None:
         f"jax {found['jax']}: {what}: {got}")
 
 
+@pytest.mark.slow
 def test_env_step_of_8200_envs_equals_it_in_pieces(found):
     assert_agree(found, "env_step", 1e-5,
                  "one step of 8,200 envs differs from the same envs stepped in pieces")
 
 
+@pytest.mark.slow
 def test_training_update_of_8200_envs_equals_it_split_over_8_devices(found):
     assert_agree(found, "training_update", 1e-4, "one update of 8,200 envs differs from "
                  "the same update with its envs split over 8 devices")

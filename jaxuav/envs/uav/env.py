@@ -24,6 +24,11 @@ EPISODE_METRICS = {
 }
 
 
+# The constructor's arguments (they fix array shapes) and the least value of each.
+SHAPES = {"num_uavs": 1, "num_obstacles": 0, "grid_size": 1, "num_neighbours": 0,
+          "num_obstacles_observed": 0, "patch_half": 0, "num_rays": 0}
+
+
 class UAVEnv:
     """N UAVs fly to their own targets past cylindrical obstacles, covering the ground on the way.
 
@@ -120,12 +125,11 @@ class UAVEnv:
     def __init__(self, num_uavs: int = 4, num_obstacles: int = 8, grid_size: int = 20,
                  num_neighbours: int = 3, num_obstacles_observed: int = 3, patch_half: int = 2,
                  num_rays: int = 16):
-        problems = [f"{name}: must be an integer >= {low}, got {value!r}" for name, value, low in [
-            ("num_uavs", num_uavs, 1), ("num_obstacles", num_obstacles, 0),
-            ("grid_size", grid_size, 1), ("num_neighbours", num_neighbours, 0),
-            ("num_obstacles_observed", num_obstacles_observed, 0),
-            ("patch_half", patch_half, 0), ("num_rays", num_rays, 0)]
-            if not isinstance(value, int) or isinstance(value, bool) or value < low]
+        shapes = {k: v for k, v in locals().items() if k in SHAPES}
+        problems = [f"{name}: must be an integer >= {SHAPES[name]}, got {value!r}"
+                    for name, value in shapes.items()
+                    if not isinstance(value, int) or isinstance(value, bool)
+                    or value < SHAPES[name]]
         if problems:  # one per line, each naming its argument
             raise ValueError("\n".join(problems))
         self.num_uavs = num_uavs
@@ -142,8 +146,7 @@ class UAVEnv:
         }
 
     def _shapes(self) -> tuple[int, ...]:
-        return (self.num_uavs, self.num_obstacles, self.grid_size, self.num_neighbours,
-                self.num_obstacles_observed, self.patch_half, self.num_rays)
+        return tuple(getattr(self, name) for name in SHAPES)
 
     # A pure function of its shapes: envs with equal shapes are the same env, so a jitted
     # function that takes the env as a static argument compiles once for all of them.
@@ -154,9 +157,7 @@ class UAVEnv:
         return hash((type(self).__name__, self._shapes()))
 
     def __repr__(self) -> str:
-        names = ("num_uavs", "num_obstacles", "grid_size", "num_neighbours",
-                 "num_obstacles_observed", "patch_half", "num_rays")
-        return f"UAVEnv({', '.join(f'{k}={v}' for k, v in zip(names, self._shapes()))})"
+        return f"UAVEnv({', '.join(f'{k}={v}' for k, v in zip(SHAPES, self._shapes()))})"
 
     # ----------------------------------------------------------------------------------- sizes
     @property

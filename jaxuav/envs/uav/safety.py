@@ -215,8 +215,7 @@ class Shielded(Wrapper):
 
     def __init__(self, env, shield: ShieldParams = ShieldParams()):
         self.env, self.shield = env, shield
-        self.layout = ObsLayout(env.num_neighbours, env.num_obstacles_observed, env.patch_half,
-                                env.num_rays)
+        self.layout = getattr(env, "unwrapped", env).obs_layout
 
     def __eq__(self, other):
         return type(other) is type(self) and (other.env, other.shield) == (self.env, self.shield)
