@@ -2,7 +2,7 @@
 
 At each ω the policy flies the same evaluation scenarios (same key) with its reward weighted
 by ω; the objective vector J(π, ω) (R,) is the mean episode return of each unweighted reward
-component (time, safety, coverage). One compiled rollout serves the whole grid: ω and the
+component of the env (the UAV world's: time, safety, coverage). One compiled rollout serves the whole grid: ω and the
 policy's parameters are data of that program, never constants. (Vmapping over ω as well
 would not pay on a CPU, where 1,000 episodes already fill the cores; the loop is over ω.)
 

@@ -5,7 +5,6 @@ what is allowed, before anything is compiled."""
 
 from jaxuav.config.files import (all_keys, build, describe, flatten, from_dict, load, override,
                                  parse_override, shipped_configs)
-from jaxuav.config.env_section import make as make_env_of
 from jaxuav.config.schema import (KEY_SECTION, PLACEMENT_KEYS, SECTIONS, Config, ConfigError,
                                   EnvConfig, HostConfig, MORLConfig, NetworkConfig, PPOConfig,
                                   RunConfig, ShieldConfig)
@@ -13,4 +12,4 @@ from jaxuav.config.schema import (KEY_SECTION, PLACEMENT_KEYS, SECTIONS, Config,
 __all__ = ["Config", "ConfigError", "EnvConfig", "RunConfig", "NetworkConfig", "PPOConfig",
            "MORLConfig", "ShieldConfig", "HostConfig", "SECTIONS", "KEY_SECTION",
            "PLACEMENT_KEYS", "load", "override", "from_dict", "build", "describe", "all_keys",
-           "flatten", "parse_override", "shipped_configs", "make_env_of"]
+           "flatten", "parse_override", "shipped_configs"]

@@ -96,13 +96,10 @@ def _coerce_param(key: str, value: Any, default: Any) -> tuple[Any, str | None]:
 def env_problems(env: EnvConfig) -> list[str]:
     """What the env says about these keyword arguments and params (empty if nothing)."""
     try:
-        made, params = make(env)
+        made, params = registry.make_from(env)
     except ValueError as err:  # the constructor's problems, one per line
         return [f"env.{line}" for line in str(err).splitlines()]
     return [f"env.{p}" for p in made.check_params(params)]
-
-
-make = registry.make_from  # (env, params) of an env section
 
 
 def unknown_env_key(key: str, env_id: str) -> str:

@@ -134,7 +134,7 @@ def describe(env_id: str = "UAV-v0") -> str:
     defaults = Config().to_dict()
     lines = [f"{k} = {json.dumps(defaults[k])}  [{KEY_SECTION[k]}]" for k in KEY_SECTION]
     spec_defaults = env_section.registry.spec(env_id).constructor_defaults()
-    _, params = env_section.make(Config().env.__class__(id=env_id))
+    _, params = env_section.registry.make(env_id)
     lines.append(f"env.id = {json.dumps(env_id)}  (registered: "
                  f"{', '.join(env_section.registry.ids())})")
     lines += [f"env.{k} = {json.dumps(v)}  (constructor)" for k, v in spec_defaults.items()]

@@ -55,11 +55,13 @@ def progress_bar(total: int, initial: int, enabled: bool):
 def advance(bar, n: int, metrics: dict, keys: list[str], steps_per_s: float,
             env_steps: int) -> None:
     """Move the bar on by n updates; its text: the latest return, success and crash rates
-    and the env's first logged metric."""
+    and the env's first logged metric (`keys`: the learning curve's panels)."""
     last = {k: float(np.mean(np.asarray(v)[:, -1])) for k, v in metrics.items()}
     shown = [f"{env_steps / 1e6:.2f}M steps", f"ret {last['return']:+.2f}",
              f"succ {last['success_rate']:.0%}", f"crash {last['crash_rate']:.0%}"]
-    shown += [f"{k} {last[k]:.3g}" for k in keys[3:4] if k in last and not k.startswith("r_")]
+    env_metric = next((k for k in keys if k not in ("return", "success_rate", "crash_rate")
+                       and not k.startswith("r_") and k in last), None)
+    shown += [f"{env_metric} {last[env_metric]:.3g}"] if env_metric else []
     text = " ".join(shown) + f" {steps_per_s:,.0f} steps/s"
     if bar is None:
         print(text, flush=True)

@@ -61,9 +61,13 @@ class Policy:
     @property
     def env(self):
         """The env this policy was trained on (the run's `env.id` with its keys)."""
+        return self._made()[0]
+
+    def _made(self) -> tuple:
+        """(env, params) of the run, made once."""
         if self._env_and_params is None:
             self._env_and_params = registry.make_from(self.config.env)
-        return self._env_and_params[0]
+        return self._env_and_params
 
     @functools.cached_property
     def shield(self):
@@ -147,10 +151,9 @@ class Policy:
         -> the safe action (N, A)."""
         if self.shield is None:
             raise ValueError(f"Policy.filter: no safety filter fits {self.config.env.id}")
-        self.env  # noqa: B018  (makes the env and its params once)
-        _, params = self._env_and_params
+        env, params = self._made()
         settings = self.shield.settings(self.config.safety.settings())
-        return _filter_function(self.shield, self.env)(params, settings, obs, action)
+        return _filter_function(self.shield, env)(params, settings, obs, action)
 
     def rollout_fn(self, deterministic: bool = True, weights=None) -> Partial:
         """policy_fn(key, obs, hidden, done) -> (action, hidden) for `rollout_stats`; the
