@@ -43,7 +43,6 @@ class EnvSpec:
     non-learning planners that evaluation flies on the same scenarios as the learned policy.
     The references are strings, imported on use: the registry sits below the layers they
     live in (and below plotting libraries).
-    requires: the pip extra the env needs (named in the error when it is missing).
     agents_key: the constructor keyword that sets the number of agents (None: fixed).
     """
 
@@ -56,7 +55,6 @@ class EnvSpec:
     viewer: str | None = None
     shield: str | None = None
     planners: Mapping[str, str] = field(default_factory=dict)
-    requires: str | None = None
     agents_key: str | None = "num_agents"
 
     def constructor_defaults(self) -> dict[str, Any]:
@@ -176,5 +174,5 @@ register(EnvSpec("UAV-reduced-sensing-v0", **_UAV, kwargs={"num_rays": 0},
                  about="no range rays and a 20 m sensing radius"))
 register(EnvSpec("Rendezvous-v0", RendezvousEnv, kwargs={"num_agents": 3},
                  about="3 point masses in 2D meet at a common point"))
-register(EnvSpec("MPE-simple-spread-v3", _simple_spread, requires="jaxmarl",
+register(EnvSpec("MPE-simple-spread-v3", _simple_spread,
                  about="JaxMARL's MPE simple_spread (continuous actions) through from_jaxmarl"))

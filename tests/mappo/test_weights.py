@@ -1,7 +1,6 @@
 """Weight-conditioned MAPPO: per-episode ω, the vector critic's GAE, ω as an input at
 evaluation, and refusals of bad weights."""
 
-import dataclasses
 
 import jax
 import jax.numpy as jnp

@@ -3,22 +3,13 @@
 from __future__ import annotations
 
 import collections
-import functools
-import re
-from types import SimpleNamespace
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
-from hypothesis.extra import numpy as hnp
 
 from jaxuav.env import AutoResetWrapper
 
-from jaxuav.envs.uav import UAVEnv
-from jaxuav.envs.uav.obs_layout import NeighbourSlot, ObsBlocks, ObsLayout, ObstacleSlot
 
 from uav_fixtures import *  # noqa: F401,F403  (the module's fixtures)
 from uav_helpers import *  # noqa: F401,F403

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import collections
-import functools
 import re
 from types import SimpleNamespace
 
@@ -11,11 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
-from hypothesis.extra import numpy as hnp
 
-from jaxuav.env import AutoResetWrapper
 
 from jaxuav.envs.uav import UAVEnv
 from jaxuav.envs.uav.obs_layout import NeighbourSlot, ObsBlocks, ObsLayout, ObstacleSlot

@@ -3,23 +3,12 @@ hand-made states and one jitted step."""
 
 from __future__ import annotations
 
-import collections
-import functools
-import re
 from types import SimpleNamespace
 
 import jax
-import jax.numpy as jnp
 import numpy as np
-import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
-from hypothesis.extra import numpy as hnp
 
-from jaxuav.env import AutoResetWrapper
 
-from jaxuav.envs.uav import UAVEnv
-from jaxuav.envs.uav.obs_layout import NeighbourSlot, ObsBlocks, ObsLayout, ObstacleSlot
 
 N = 4  # UAVs in the main test env
 T_ROLL, B_ROLL = 400, 16  # long rollouts: steps x envs
