@@ -102,6 +102,7 @@ def test_evaluation_uses_the_runs_config_not_the_defaults(run_dir, monkeypatch):
     assert after.num_uavs == 2  # the smoke run's own
 
 
+@pytest.mark.slow
 def test_more_uavs_than_trained_and_shape_overrides_refused(run_dir, tmp_path):
     out = tmp_path / "four_uavs"
     m = evaluate(run_dir, episodes=EPISODES, num_uavs=4, pictures=False, out=out)
@@ -169,6 +170,7 @@ def test_a_saved_policy_flies_as_its_run_and_a_damaged_file_is_named(run_dir, tm
         Policy.from_file(tmp_path / "nothing.msgpack")
 
 
+@pytest.mark.slow
 def test_each_seed_of_a_multi_seed_run_can_be_evaluated(tmp_path):
     out = tmp_path / "two_seeds"
     config = load(CONFIGS / "smoke.toml", ["num_seeds=2", "total_timesteps=512"])

@@ -163,6 +163,7 @@ def test_store_skips_finished_reruns_corrupted_refuses_mismatched(tmp_path, caps
     assert "is incomplete (policy.msgpack missing)" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_an_interrupted_training_cell_resumes_from_its_checkpoint(tmp_path, capsys):
     base = jconfig.load("smoke", ["checkpoint_every=4", "updates_per_chunk=4",
                                   "total_timesteps=2048"])

@@ -1,9 +1,9 @@
 """Run by test_devices.py in a process that sees 4 forced host devices
 (XLA_FLAGS=--xla_force_host_platform_device_count=4): the same smoke runs laid over 1, 2 and
 4 devices, checkpoints resumed on another count, and refused device counts. Writes what it
-found to OUT/found.json.
+found to OUT/found.json. With --refusals only the refusals (seconds: nothing compiles).
 
-    python tests/sharded_runs.py OUT
+    python tests/host/sharded_runs.py OUT [--refusals]
 """
 
 import json
@@ -48,23 +48,24 @@ def refused(*overrides: str) -> str:
 
 OUT = Path(sys.argv[1])
 found = {"devices": jax.local_device_count()}
-train(OUT / "one", "devices=1")
-train(OUT / "four", "devices=4")
-found["four_vs_one"] = gap(OUT / "one", OUT / "four")
-# Saved on 4 devices, resumed on 1; saved on 1, resumed on 2.
-for first, then in ((4, 1), (1, 2)):
-    run_dir = OUT / f"{first}-then-{then}"
-    train(run_dir, f"devices={first}", max_updates=4)
-    assert runner.run_training(None, [f"devices={then}"], resume=str(run_dir),
-                               progress=False) == 0
-    found[f"{first}_then_{then}"] = gap(OUT / "one", run_dir)
-    found[f"{first}_then_{then}_config"] = json.loads((run_dir / "config.json").read_text())[
-        "devices"]
-# Seeds vmapped in one program, its envs over 2 devices.
-train(OUT / "seeds-one", "num_seeds=2", "seed_mode=vmap")
-train(OUT / "seeds-two", "num_seeds=2", "seed_mode=vmap", "devices=2")
-found["vmapped_seeds"] = gap(OUT / "seeds-one", OUT / "seeds-two")
 found["refused_divisor"] = refused("devices=3")
 found["refused_count"] = refused("devices=8")
 found["auto"] = device_count(jconfig.load("smoke", ["devices=auto"]))
+if "--refusals" not in sys.argv:
+    train(OUT / "one", "devices=1")
+    train(OUT / "four", "devices=4")
+    found["four_vs_one"] = gap(OUT / "one", OUT / "four")
+    # Saved on 4 devices, resumed on 1; saved on 1, resumed on 2.
+    for first, then in ((4, 1), (1, 2)):
+        run_dir = OUT / f"{first}-then-{then}"
+        train(run_dir, f"devices={first}", max_updates=4)
+        assert runner.run_training(None, [f"devices={then}"], resume=str(run_dir),
+                                   progress=False) == 0
+        found[f"{first}_then_{then}"] = gap(OUT / "one", run_dir)
+        found[f"{first}_then_{then}_config"] = json.loads(
+            (run_dir / "config.json").read_text())["devices"]
+    # Seeds vmapped in one program, its envs over 2 devices.
+    train(OUT / "seeds-one", "num_seeds=2", "seed_mode=vmap")
+    train(OUT / "seeds-two", "num_seeds=2", "seed_mode=vmap", "devices=2")
+    found["vmapped_seeds"] = gap(OUT / "seeds-one", OUT / "seeds-two")
 (OUT / "found.json").write_text(json.dumps(found, indent=2))

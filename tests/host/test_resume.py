@@ -246,6 +246,7 @@ def poison_after(monkeypatch):
     return install
 
 
+@pytest.mark.slow
 def test_non_finite_values_stop_the_run_and_keep_the_last_good_checkpoint(
         tmp_path, cli, poison_after, monkeypatch):
     run_dir = tmp_path / "run"
@@ -263,6 +264,7 @@ def test_non_finite_values_stop_the_run_and_keep_the_last_good_checkpoint(
     assert resumed.returncode == 0, resumed.stderr[-2000:]
 
 
+@pytest.mark.slow
 def test_debug_checks_name_the_first_non_finite_operation(tmp_path, cli, poison_after):
     poison_after(4)
     # One epoch of one minibatch, no recurrence, no range rays: the checked program is the
@@ -278,7 +280,7 @@ def disk_full(*_args, **_kwargs):
     raise OSError(errno.ENOSPC, "No space left on device")
 
 
-@pytest.mark.parametrize("what", ["checkpoint", "metrics"])
+@pytest.mark.parametrize("what", ["checkpoint", pytest.param("metrics", marks=pytest.mark.slow)])
 def test_a_failed_write_stops_cleanly_and_resume_works_once_fixed(
         finished_run, tmp_path, cli, monkeypatch, what):
     """Disk full on the second checkpoint (update 12), or on the metrics rows of updates

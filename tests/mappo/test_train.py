@@ -27,8 +27,13 @@ def smoke(*overrides):
 
 @pytest.mark.parametrize("cell,rnn,chunk,extra", [
     # (With rnn=none the cell is unused: one such case covers both cells.)
-    ("lstm", "both", 0, ()), ("gru", "both", 0, ()), ("lstm", "none", 0, ()),
-    ("lstm", "both", 16, ()), ("gru", "actor", 16, ()),
+    # The quick loop keeps the default architecture and the conditioned case; the other
+    # architectures, a compile each, run in the full suite.
+    ("lstm", "both", 0, ()),
+    pytest.param("gru", "both", 0, (), marks=pytest.mark.slow),
+    pytest.param("lstm", "none", 0, (), marks=pytest.mark.slow),
+    pytest.param("lstm", "both", 16, (), marks=pytest.mark.slow),
+    pytest.param("gru", "actor", 16, (), marks=pytest.mark.slow),
     # Weight conditioning (vector critic, ω in the inputs) with the safety filter in training.
     ("lstm", "critic", 16, ("weights=conditioned", "critic=local", "shield=train"))])
 def test_ppo_ratio_is_one_on_first_minibatch_across_episode_boundaries(cell, rnn, chunk, extra):
@@ -155,6 +160,7 @@ def test_same_seed_same_parameters_different_seed_differs():
     assert not all(diff)
 
 
+@pytest.mark.slow
 def test_vmapped_seeds_run_in_one_program():
     config = smoke("total_timesteps=512")
     keys = jnp.stack([jax.random.key(0), jax.random.key(1)])

@@ -147,6 +147,7 @@ def conditioned_run(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_conditioned_run_records_and_resumes_exactly(conditioned_run, tmp_path, cli):
     from conftest import final_arrays, metric_rows
 
@@ -168,6 +169,7 @@ def test_conditioned_run_records_and_resumes_exactly(conditioned_run, tmp_path, 
     assert first_kernel.shape[0] == make_env(policy.config).obs_size + 3  # reads obs and ω
 
 
+@pytest.mark.slow
 def test_a_grid_of_weights_compiles_once_and_changes_the_policy(conditioned_run):
     policy = Policy.load(conditioned_run)
     env, params = make_env(policy.config), policy.config.env_params()
@@ -184,6 +186,7 @@ def test_a_grid_of_weights_compiles_once_and_changes_the_policy(conditioned_run)
     assert not np.allclose(np.asarray(a1), np.asarray(a2))  # ω is an input of the actor
 
 
+@pytest.mark.slow
 def test_evaluate_at_weights_and_refusals(conditioned_run, tmp_path, cli):
     ok = cli("evaluate", conditioned_run, "--weights", "1,1,2", "--episodes", EPISODES,
              "--no-pictures", "--out", tmp_path / "e")
@@ -200,6 +203,7 @@ def test_evaluate_at_weights_and_refusals(conditioned_run, tmp_path, cli):
     assert r.returncode == 2 and "--weights-grid" in r.stderr
 
 
+@pytest.mark.slow
 def test_front_of_a_conditioned_run_with_a_fixed_run_beside_it(conditioned_run, tmp_path,
                                                                 cli):
     fixed = tmp_path / "fixed"
