@@ -10,8 +10,16 @@ not import the host layer (`jaxuav.host`, the commands).
 """
 
 import importlib
+import importlib.util
+import os
 
-from jaxuav.jax_release import warn_if_known_bad
+# The crazyflow extra (jaxuav.envs.crazyflow) needs scipy's array API mode, which can only be
+# chosen before scipy is first imported (jaxuav's dependencies import it): choose it here,
+# only where the extra is installed (find_spec imports nothing).
+if "scipy" not in __import__("sys").modules and importlib.util.find_spec("crazyflow"):
+    os.environ.setdefault("SCIPY_ARRAY_API", "1")
+
+from jaxuav.jax_release import warn_if_known_bad  # noqa: E402
 
 __version__ = "0.1.0"
 

@@ -7,6 +7,12 @@ controller) and random actions; where a safety filter fits the env, the policy a
 also fly through it. Writes RUN_DIR/eval/metrics.json, prints a summary table, and where the
 env has a viewer (`EnvSpec.viewer`), pictures of a few episodes (the UAV world's: PNGs, an
 animation of the first, an interactive 3D replay and waypoint CSVs).
+
+`--sim crazyflow` (UAV worlds; the extra `jaxuav[crazyflow]`) also flies the policy, bare and
+through the filter, and the planners on the same scenarios in `jaxuav.envs.crazyflow`, whose
+UAVs are crazyflow's quadrotor models (`--vehicle`, `--dynamics`): rows "crazyflow_<name>",
+beside the point-mass rows, with crash causes of the vehicle (flip, envelope, nonfinite) and its
+tracking error.
 """
 
 from __future__ import annotations
@@ -23,6 +29,8 @@ from jaxuav import registry, rundir
 from jaxuav.baselines import random_policy
 from jaxuav.commands import non_negative_int, positive_int
 from jaxuav.config import ConfigError, override
+from jaxuav.envs import crazyflow
+from jaxuav.envs.uav import UAVEnv
 from jaxuav.evaluation import rollout_episode, rollout_stats
 from jaxuav.evaluation.summary import mean_ci, summarise
 from jaxuav.front import evaluate_front, format_front
@@ -40,7 +48,7 @@ class EvaluationReport:
     """
 
     run_dir: str
-    checkpoint: int
+    checkpoint: int | None  # None: a saved policy file that does not say
     episodes: int
     seed: int  # of the evaluation scenarios
     seed_index: int
@@ -54,7 +62,9 @@ class EvaluationReport:
     weights: list  # the reward weights (one per reward component) every return is weighted by
     trained_weights: str  # "fixed" or "conditioned"
     shield: str  # the run's shield setting ("off", "eval", "train")
-    baseline: str  # the planner every return difference is taken against
+    baseline: str  # the planner every return difference is taken against (in its own world)
+    sim: str = "point-mass"  # the worlds flown: "point-mass", or also "crazyflow"
+    vehicle: dict | None = None  # with --sim crazyflow: its vehicle, dynamics, mass, thrust
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -63,17 +73,25 @@ class EvaluationReport:
 def evaluate(run_dir: str | Path, episodes: int = 1000, step: int | None = None,
              num_uavs: int | None = None, overrides: list[str] = (), seed: int = 1000,
              pictures: bool = True, seed_index: int = 0, out: str | Path | None = None,
-             weights=None) -> EvaluationReport:
+             weights=None, sim: str = "point-mass", vehicle: str = "x500",
+             dynamics: str = "so_rpy") -> EvaluationReport:
     """Evaluate trained seed `seed_index` of the run and write `out`, by default RUN_DIR/eval/
     (for index 0) or RUN_DIR/eval_seed<index>/.
 
     weights: the ω (alpha, beta, gamma) to fly a weight-conditioned policy for (text
     "0.2,0.3,0.5" or a sequence; scaled to sum to 1 with a notice); every policy's return is
-    weighted by it. A fixed-weight policy refuses any ω but its own."""
+    weighted by it. A fixed-weight policy refuses any ω but its own.
+
+    sim "crazyflow": also fly the policy (mean action, bare and filtered) and the planners in
+    crazyflow's `vehicle` with its `dynamics` model (see `jaxuav.envs.crazyflow`)."""
     run_dir = Path(run_dir)
     if episodes < 1:
         raise ConfigError([f"--episodes: must be >= 1, got {episodes}"])
-    policy = Policy.load(run_dir, seed_index, step)
+    if sim not in SIMS:
+        raise ConfigError([f"--sim: unknown {sim!r}; allowed: {', '.join(SIMS)}"])
+    if sim == "crazyflow" and crazyflow.problems(vehicle, dynamics):
+        raise ConfigError([f"--{line}" for line in crazyflow.problems(vehicle, dynamics)])
+    policy = _load_policy(run_dir, seed_index, step)
     config = policy.config
     omega = policy.weights(weights)  # a malformed ω is refused before anything is flown
     changed = list(overrides) + (
@@ -93,6 +111,8 @@ def evaluate(run_dir: str | Path, episodes: int = 1000, step: int | None = None,
                            f"{policy.spec.action_size} actions, this env {env.obs_size} and "
                            f"{env.action_size}: the checkpoint's networks depend on them (train "
                            f"a new run instead)"])
+    if sim == "crazyflow" and not isinstance(env, UAVEnv):
+        raise ConfigError([f"--sim: crazyflow flies the UAV world; {config.env.id} is not one"])
     params = policy.env_params_for(params, omega)
     n = env.num_agents
     hidden = policy.init_hidden(n)
@@ -107,23 +127,35 @@ def evaluate(run_dir: str | Path, episodes: int = 1000, step: int | None = None,
             ("policy_stochastic", policy.rollout_fn(False, omega), hidden),
             *((name, fn, carry) for name, (fn, carry) in planners.items()),
             ("random", random_policy(env.action_size), None)]
-    for name, fn, carry in bare:
-        policies[name] = (fn, carry, env)
-        if shielded is not None and name not in ("policy_stochastic", "random"):
-            policies[f"{name}_shielded"] = (fn, carry, shielded)
+    worlds = [("", env, shielded)]
+    vehicle_info = None
+    if sim == "crazyflow":
+        flown = crazyflow.CrazyflowUAVEnv.like(env, vehicle, dynamics, float(params.dt))
+        worlds.append(("crazyflow_", flown, policy.shielded_env(flown)
+                       if shielded is not None else None))
+        vehicle_info = {"vehicle": vehicle, "dynamics": dynamics, "mass_kg": flown.mass,
+                        "max_specific_thrust_mps2": flown.max_specific_thrust}
+    for prefix, world, world_shielded in worlds:
+        for name, fn, carry in bare:
+            if prefix and name in ("policy_stochastic", "random"):
+                continue  # the vehicle's rows: what would be flown
+            policies[prefix + name] = (fn, carry, world, prefix)
+            if world_shielded is not None and name not in ("policy_stochastic", "random"):
+                policies[f"{prefix}{name}_shielded"] = (fn, carry, world_shielded, prefix)
     baseline = next(iter(planners), "random")
     results, returns = {}, {}
-    for name, (fn, carry, flown) in policies.items():
+    for name, (fn, carry, flown, _) in policies.items():
         stats = rollout_stats(flown, fn, key, episodes, params, init_carry=carry)
         results[name] = summarise(stats, flown, params, spec.report)
-        if flown is shielded:
+        if name.endswith("_shielded"):
             results[name]["shield"] = policy.shield.rates(stats)
         returns[name] = np.asarray(stats["return"])
     # Every policy flew the same scenarios (same key), so the return difference to the
-    # baseline planner can be compared episode by episode: a much tighter interval than
-    # comparing the two means' own intervals.
-    for name in results:
-        results[name][f"return_minus_{baseline}"] = mean_ci(returns[name] - returns[baseline])
+    # baseline planner (in the same world) can be compared episode by episode: a much tighter
+    # interval than comparing the two means' own intervals.
+    for name, (*_, prefix) in policies.items():
+        results[name][f"return_minus_{baseline}"] = mean_ci(
+            returns[name] - returns[prefix + baseline])
     out = Path(out) if out is not None else eval_dir(run_dir, seed_index)
     out.mkdir(parents=True, exist_ok=True)
     report = EvaluationReport(
@@ -131,12 +163,13 @@ def evaluate(run_dir: str | Path, episodes: int = 1000, step: int | None = None,
         seed_index=seed_index, trained_seed=config.seed + seed_index, out=str(out),
         env=config.env.id, num_uavs=n, trained_num_uavs=policy.env.num_agents,
         overrides=changed, results=results, weights=np.asarray(omega).tolist(),
-        trained_weights=config.weights, shield=config.shield, baseline=baseline)
+        trained_weights=config.weights, shield=config.shield, baseline=baseline, sim=sim,
+        vehicle=vehicle_info)
     rundir.write_json(out / "metrics.json", report.to_dict())
     if pictures and spec.viewer is not None:
         # The policy as it is meant to fly: through the filter unless shield=off.
         filtered = config.shield != "off" and shielded is not None
-        fn, carry, flown = policies["policy_mean_shielded" if filtered else "policy_mean"]
+        fn, carry, flown, _ = policies["policy_mean_shielded" if filtered else "policy_mean"]
         label = "learned policy (mean action" + (", through the safety filter)" if filtered
                                                  else ")")
         episodes_drawn = []
@@ -148,41 +181,72 @@ def evaluate(run_dir: str | Path, episodes: int = 1000, step: int | None = None,
     return report
 
 
+SIMS = ("point-mass", "crazyflow")
+POLICY_FILE = "policy.msgpack"  # what `Policy.save` writes in an experiment's cell
+
+
 def _with_carry(planned) -> tuple:
     """A planner's (policy_fn, initial carry); a stateless planner gives the function alone."""
     return planned if isinstance(planned, tuple) else (planned, None)
 
 
+def _policy_file(path: Path) -> Path | None:
+    """The saved policy file `path` names (the file, or a folder holding only policy.msgpack,
+    as an experiment's cell does), or None for a run directory."""
+    if path.is_file():
+        return path
+    if path.is_dir() and not (path / rundir.CONFIG).exists() and (path / POLICY_FILE).is_file():
+        return path / POLICY_FILE
+    return None
+
+
+def _load_policy(path: Path, seed_index: int, step: int | None) -> Policy:
+    """A run's policy (seed `seed_index`, checkpoint `step`), or a saved policy file's."""
+    file = _policy_file(path)
+    if file is None:
+        return Policy.load(path, seed_index, step)
+    if seed_index or step is not None:
+        raise ConfigError([f"--seed-index, --checkpoint: {file} holds one saved policy; "
+                           f"leave them out"])
+    return Policy.from_file(file)
+
+
 def eval_dir(run_dir: Path, seed_index: int) -> Path:
-    return run_dir / ("eval" if seed_index == 0 else f"eval_seed{seed_index}")
+    """Where evaluate writes by default: beside the run's checkpoints, or the policy file."""
+    base = run_dir.parent if run_dir.is_file() else run_dir
+    return base / ("eval" if seed_index == 0 else f"eval_seed{seed_index}")
 
 
 def format_table(report: EvaluationReport) -> str:
     first = next(iter(report.results.values()))
     extra = [k for k in ("coverage",) if k in first]  # the env's headline metric, if it has one
     vs = f"vs {report.baseline}"
-    rows = [f"{'policy':<21} {'at goal':>8} {'team':>6} {'crashed':>8} "
+    rows = [f"{'policy':<31} {'at goal':>8} {'team':>6} {'crashed':>8} "
             + "".join(f"{k:>9} " for k in extra)
-            + f"{'return':>16} {vs:>16} {'length':>7} {'filtered':>8}"]
+            + f"{'return':>16} {vs:>16} {'length':>7} {'filtered':>8}"
+            + (f" {'track m':>8}" if report.sim == "crazyflow" else "")]
     for name, r in report.results.items():
         ret = r["return"]
         half = (ret["ci95"][1] - ret["ci95"][0]) / 2
         diff = r[f"return_minus_{report.baseline}"]
         diff_half = (diff["ci95"][1] - diff["ci95"][0]) / 2
         filtered = f"{r['shield']['intervention_rate']:>8.1%}" if "shield" in r else ""
-        rows.append(f"{name:<21} {r['success_rate']['mean']:>8.1%} "
+        rows.append(f"{name:<31} {r['success_rate']['mean']:>8.1%} "
                     f"{r['team_success_rate']['mean']:>6.1%} {r['crash_rate']['mean']:>8.1%} "
                     + "".join(f"{r[k]['mean']:>9.1%} " for k in extra)
                     + f"{ret['mean']:>+9.3f} ± {half:.3f} "
                     f"{diff['mean']:>+9.3f} ± {diff_half:.3f} "
-                    f"{r['episode_length']['mean']:>7.1f} {filtered}")
+                    f"{r['episode_length']['mean']:>7.1f} {filtered:>8}"
+                    + (f" {r['tracking_error_m']['mean']:>8.2f}" if "tracking_error_m" in r
+                       else ""))
     return "\n".join(rows)
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m jaxuav.evaluate", description=__doc__.split(
         "\n")[0])
-    ap.add_argument("run_dir")
+    ap.add_argument("run_dir", help="a run directory, or a saved policy file (policy.msgpack, "
+                                    "or a folder holding one, e.g. an experiment's cell)")
     ap.add_argument("--checkpoint", type=non_negative_int,
                     help="checkpoint step (default: latest)")
     ap.add_argument("--episodes", type=positive_int, default=1000)
@@ -202,6 +266,14 @@ def main(argv: list[str] | None = None) -> int:
                          "(e.g. 5), or weight vectors 'a,b,c;d,e,f'; writes OUT/pareto/")
     ap.add_argument("--compare", nargs="+", default=[], metavar="RUN_DIR",
                     help="with --weights-grid: fixed-weight runs to put on the same front")
+    ap.add_argument("--sim", default="point-mass", choices=SIMS,
+                    help="crazyflow: also fly the policy and planners on crazyflow's quadrotor "
+                         "models (UAV worlds; extra jaxuav[crazyflow])")
+    ap.add_argument("--vehicle", default="x500", help="with --sim crazyflow: "
+                    f"{', '.join(crazyflow.VEHICLES)}")
+    ap.add_argument("--dynamics", default="so_rpy", help="with --sim crazyflow: crazyflow's "
+                    "dynamics model of the vehicle (x500: "
+                    f"{', '.join(crazyflow.DYNAMICS['x500'])})")
     ap.add_argument("overrides", nargs="*", help="env.key=value changes, recorded in metrics")
     args = ap.parse_intermixed_args(argv)
     try:
@@ -209,7 +281,7 @@ def main(argv: list[str] | None = None) -> int:
             return _front(args)
         report = evaluate(args.run_dir, args.episodes, args.checkpoint, args.num_uavs,
                            args.overrides, args.seed, not args.no_pictures, args.seed_index,
-                           args.out, args.weights)
+                           args.out, args.weights, args.sim, args.vehicle, args.dynamics)
     except (PolicyLoadError, ConfigError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -21,6 +21,7 @@ from typing import Any, Callable, Mapping
 
 from jaxuav.envs.rendezvous import RendezvousEnv
 from jaxuav.envs.uav import UAVEnv
+from jaxuav.envs.uav.envelope import EnvelopeUAVEnv
 
 
 @dataclass(frozen=True)
@@ -172,6 +173,19 @@ register(EnvSpec("UAV-8-v0", **_UAV, kwargs={"num_uavs": 8}, about="8 UAVs"))
 register(EnvSpec("UAV-reduced-sensing-v0", **_UAV, kwargs={"num_rays": 0},
                  params={"sensing_radius": 20.0},
                  about="no range rays and a 20 m sensing radius"))
+# The Holybro X500's envelope (benchmarks/identify_x500.py reads it from crazyflow's so_rpy
+# model: 2.28 kg, 4 x 12.13 N of thrust = 21.28 m/s^2, 4 x 1 N = 1.75 m/s^2 at the least;
+# its acceleration rises after a 0.09-0.10 s dead time with a 0.12-0.13 s time constant), with
+# the ranges a policy is trained across: up to 10% less thrust (battery sag), response times of
+# 0.1-0.35 s (the fit's dead time and lag together, and slower), a thrust gain off by up to 10%
+# (crazyflow identifies the X500's at 0.91), unmodelled drag up to 0.05 /s, a steady wind up
+# to 0.5 m/s^2; 45 deg of tilt (PX4's MPC_TILTMAX_AIR default); commands limited to 4 m/s^2
+# by norm (the default envelope's per-axis limit).
+X500 = {"accel_norm_limit": 4.0, "thrust_accel": (19.15, 21.28), "min_thrust_accel": 1.75,
+        "max_tilt_deg": 45.0, "response_time": (0.1, 0.35), "drag": (0.0, 0.05),
+        "thrust_gain": (0.9, 1.1), "wind_speed": (0.0, 0.5)}
+register(EnvSpec("UAV-x500-v0", **{**_UAV, "make": EnvelopeUAVEnv}, params=X500,
+                 about="the X500's flight envelope (thrust, tilt, lag) randomised per episode"))
 register(EnvSpec("Rendezvous-v0", RendezvousEnv, kwargs={"num_agents": 3},
                  about="3 point masses in 2D meet at a common point"))
 register(EnvSpec("MPE-simple-spread-v3", _simple_spread,

@@ -185,3 +185,17 @@ def test_each_seed_of_a_multi_seed_run_can_be_evaluated(tmp_path):
     assert first.results["policy_mean"] != second.results["policy_mean"]
     with pytest.raises(PolicyLoadError, match="seed index 2, but the run trained 2 seed"):
         Policy.load(out, seed_index=2)
+
+
+def test_a_wrong_simulator_choice_is_refused_before_anything_flies(run_dir, cli, monkeypatch):
+    r = cli("evaluate", run_dir, "--sim", "crazyflow", "--vehicle", "cf2x", "--no-pictures")
+    assert r.returncode == 2 and "--vehicle: unknown vehicle 'cf2x'; allowed: x500" in r.stderr
+    r = cli("evaluate", run_dir, "--sim", "crazyflow", "--dynamics", "first_principles")
+    assert r.returncode == 2 and "allowed: so_rpy, so_rpy_rotor, so_rpy_rotor_drag" in r.stderr
+    # Without the extra, the command to install it.
+    from jaxuav.envs import crazyflow
+
+    monkeypatch.setattr(crazyflow, "available", lambda: False)
+    r = cli("evaluate", run_dir, "--sim", "crazyflow")
+    assert r.returncode == 2 and 'pip install "jaxuav[crazyflow]"' in r.stderr
+    assert not (run_dir / "eval" / "crazyflow").exists()

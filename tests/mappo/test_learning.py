@@ -68,3 +68,14 @@ def test_short_run_with_the_safety_filter_in_training_learns():
     assert success[-5:].mean() > 0.6, success[-5:]
     assert crashes.max() < 0.05  # the filter keeps even the untrained policy from crashing
     assert float(np.asarray(metrics["shield_rate"]).max()) > 0  # and it did act
+
+
+@pytest.mark.slow
+@pytest.mark.xla_defaults
+def test_short_run_on_the_x500_envelope_learns():
+    """Lag, thrust and tilt limits, drag, gain and wind drawn per episode: still learnable."""
+    config = load(None, ["env.id=UAV-x500-v0"] + EASY)
+    _, metrics = train_in_one_program(config)
+    success = np.asarray(metrics["success_rate"])
+    assert success[-5:].mean() > 0.6, success[-5:]
+    assert success[-5:].mean() > success[:5].mean() + 0.5

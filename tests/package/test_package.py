@@ -25,6 +25,16 @@ def test_library_modules_never_import_the_host_layer():
     assert out.stdout.strip() == "[]"
 
 
+def test_the_commands_never_import_an_optional_simulator_until_asked():
+    """crazyflow (with MuJoCo) takes seconds to import: only `--sim crazyflow` loads it."""
+    code = ("import sys, jaxuav.evaluate, jaxuav.train, jaxuav.experiments.__main__; "
+            "print([m for m in ('crazyflow', 'mujoco') if m in sys.modules])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "[]"
+
+
 def test_public_names_resolve_and_version_is_single_sourced():
     from importlib.metadata import version
 

@@ -66,6 +66,9 @@ class Motion(NamedTuple):
     vel: jax.Array  # (N, 3) m/s, zero along any axis the geofence stopped
     below_ground: jax.Array  # (N,) bool: the unclamped position had z <= 0
     fence: jax.Array  # (N,) bool: pushed back by a side wall or the ceiling
+    # (N,) bool: the vehicle was lost (a vehicle model's own crash causes, e.g. a flip); None
+    # for the point mass, which has none.
+    lost: jax.Array | None = None
 
 
 def integrate(pos: jax.Array, vel: jax.Array, accel: jax.Array, params: EnvParams) -> Motion:

@@ -157,7 +157,8 @@ class UAVEnv:
         return hash((type(self).__name__, self._shapes()))
 
     def __repr__(self) -> str:
-        return f"UAVEnv({', '.join(f'{k}={v}' for k, v in zip(SHAPES, self._shapes()))})"
+        shapes = ", ".join(f"{k}={getattr(self, k)}" for k in SHAPES)
+        return f"{type(self).__name__}({shapes})"
 
     # ----------------------------------------------------------------------------------- sizes
     @property
@@ -245,19 +246,30 @@ class UAVEnv:
         """(N, global_state_size): joint observation + status of all UAVs, plus agent id."""
         return sensing.global_state_from_obs(self.observe(state, params), state)
 
+    def gust(self, key: jax.Array, params: EnvParams) -> jax.Array:
+        """(N, 3) m/s^2: the random part of one step's wind, wind_std * N(0, I)."""
+        return jax.lax.cond(
+            params.wind_std > 0,
+            lambda k: params.wind_std * jax.random.normal(k, (self.num_uavs, 3)),
+            lambda k: jnp.zeros((self.num_uavs, 3)),
+            key)
+
+    def fly(self, key: jax.Array, state: EnvState, accel: jax.Array, params: EnvParams
+            ) -> tuple[dynamics.Motion, Any]:
+        """One step of motion for the commanded acceleration accel (N, 3) m/s^2: the point mass
+        (wind added). Returns the motion and the new `state.vehicle` (None here). A world that
+        flies a vehicle model overrides this; everything else of the step is this class's."""
+        accel = accel + params.wind_mean
+        return dynamics.integrate(state.pos, state.vel, accel + self.gust(key, params),
+                                  params), state.vehicle
+
     def step(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams
              ) -> tuple[jax.Array, EnvState, jax.Array, jax.Array, dict[str, Any]]:
         n = self.num_uavs
         clean = dynamics.sanitise_action(action)
         flying = state.flying
 
-        accel = clean.action * params.max_accel + params.wind_mean
-        gust = jax.lax.cond(
-            params.wind_std > 0,
-            lambda k: params.wind_std * jax.random.normal(k, (n, 3)),
-            lambda k: jnp.zeros((n, 3)),
-            key)
-        motion = dynamics.integrate(state.pos, state.vel, accel + gust, params)
+        motion, vehicle = self.fly(key, state, clean.action * params.max_accel, params)
         pos = jnp.where(flying[:, None], motion.pos, state.pos)
 
         # Events.
@@ -270,6 +282,8 @@ class UAVEnv:
         crash_obstacle = jnp.any(gap < 0.0, axis=-1)
         crash_ground = motion.below_ground
         crashed_now = flying & (crash_ground | crash_obstacle | crash_uav)
+        if motion.lost is not None:  # a vehicle model's own losses (their causes: its info)
+            crashed_now = crashed_now | (flying & motion.lost)
         to_target = dynamics.closest_approach(state.target - state.pos, state.target - pos)
         arrived_now = flying & ~crashed_now & (to_target < params.arrival_radius)
 
@@ -293,6 +307,7 @@ class UAVEnv:
             crashed=state.crashed | crashed_now,
             covered=covered,
             t=state.t + 1,
+            vehicle=vehicle,
         )
         terminated = ~jnp.any(new_state.flying)
         truncated = (new_state.t >= params.max_steps) & ~terminated

@@ -15,9 +15,14 @@ def report(stats: dict, env, params) -> dict:
     arrival = np.where(stats["arrival_step"] >= 0, stats["arrival_step"] * dt, np.nan)
     arrived_any = np.isfinite(arrival).any(-1)
     finite_sep = np.where(np.isfinite(stats["min_separation"]), stats["min_separation"], np.nan)
-    causes = {c: stats[f"crash_{c}"] / num_uavs for c in ("ground", "obstacle", "uav")}
+    # ground, obstacle, uav; a vehicle model adds its own (jaxuav.envs.crazyflow: flip, ...)
+    causes = {k[len("crash_"):]: v / num_uavs for k, v in stats.items()
+              if k.startswith("crash_")}
     still = 1.0 - stats["arrivals"] - stats["crashes"]
+    vehicle = {f"{k}_m" if k == "tracking_error" else k: stats[k]
+               for k in ("tracking_error", "saturated_steps") if k in stats}
     return {
+        **vehicle,
         **{f"crash_rate_{c}": rate for c, rate in causes.items()},
         "still_flying_rate": still,
         "path_length_m": stats["path_length"].mean(-1),

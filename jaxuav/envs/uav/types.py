@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import jax
 import jax.numpy as jnp
 from flax import struct
@@ -26,6 +28,18 @@ class EnvParams:
     max_speed_v: float = 4.0  # m/s, vertical speed limit
     wind_mean: jax.Array = struct.field(default_factory=lambda: jnp.zeros(3))  # m/s^2
     wind_std: float = 0.0  # m/s^2, per-step Gaussian gust (0 = no wind)
+
+    # A real vehicle's flight envelope, read by the envelope world only (jaxuav.envs.uav.envelope,
+    # e.g. UAV-x500-v0; the point mass ignores these). Ranges (low, high) are drawn per episode
+    # and UAV (domain randomisation); (x, x) fixes a value. These defaults are "off".
+    accel_norm_limit: float = float("inf")  # m/s^2, on the norm of the commanded acceleration
+    thrust_accel: tuple = (float("inf"), float("inf"))  # m/s^2, max thrust / mass
+    min_thrust_accel: float = float("-inf")  # m/s^2, min thrust / mass (vertical part)
+    max_tilt_deg: float = 180.0  # of the thrust from vertical
+    response_time: tuple = (0.0, 0.0)  # s, first-order lag of the achieved acceleration
+    drag: tuple = (0.0, 0.0)  # 1/s, linear drag per unit mass
+    thrust_gain: tuple = (1.0, 1.0)  # achieved over commanded acceleration
+    wind_speed: tuple = (0.0, 0.0)  # m/s^2, a steady wind per episode, random heading
 
     # Geometry of events.
     collision_distance: float = 2.0  # m, UAV-UAV centre distance that is a crash
@@ -71,7 +85,9 @@ class EnvState:
     arrived (N,) bool; crashed (N,) bool;
     obstacles (M, 4): centre x, centre y, radius, height (m), vertical cylinders on the ground;
     covered (G, G) bool: team coverage map, cell (i, j) spans x in [i, i+1)·cell, y in [j, j+1)·cell;
-    t () int32: steps taken in this episode.
+    t () int32: steps taken in this episode;
+    vehicle: the state of a vehicle model the world flies instead of the point mass (e.g.
+    `jaxuav.envs.crazyflow`'s quadrotors), None for the point mass (it adds no arrays then).
     """
 
     pos: jax.Array
@@ -83,6 +99,7 @@ class EnvState:
     obstacles: jax.Array
     covered: jax.Array
     t: jax.Array
+    vehicle: Any = None
 
     @property
     def flying(self) -> jax.Array:
