@@ -55,20 +55,21 @@ class Envelope:
 def draw(key: jax.Array, params: EnvParams, num_uavs: int) -> Envelope:
     """The episode's vehicle: each range of params drawn uniformly, one value per UAV (the
     steady wind: one for the team)."""
-    keys = jax.random.split(key, 6)
+    # One PRNG call for all of them: under auto-reset a reset runs on every step, and on CPU
+    # each separate call costs a small loop of its own.
+    u = jax.random.uniform(key, (4 * num_uavs + 2,))
 
-    def uniform(k, bounds):
-        return bounds[0] + jax.random.uniform(k, (num_uavs,)) * (bounds[1] - bounds[0])
+    def uniform(i, bounds):
+        return bounds[0] + u[i * num_uavs:(i + 1) * num_uavs] * (bounds[1] - bounds[0])
 
-    heading = jax.random.uniform(keys[4], (), maxval=2 * jnp.pi)
-    speed = params.wind_speed[0] + jax.random.uniform(keys[5], ()) * (
-        params.wind_speed[1] - params.wind_speed[0])
+    heading = 2 * jnp.pi * u[-2]
+    speed = params.wind_speed[0] + u[-1] * (params.wind_speed[1] - params.wind_speed[0])
     return Envelope(
         accel=jnp.zeros((num_uavs, 3)),
-        thrust_accel=uniform(keys[0], params.thrust_accel),
-        response_time=uniform(keys[1], params.response_time),
-        drag=uniform(keys[2], params.drag),
-        thrust_gain=uniform(keys[3], params.thrust_gain),
+        thrust_accel=uniform(0, params.thrust_accel),
+        response_time=uniform(1, params.response_time),
+        drag=uniform(2, params.drag),
+        thrust_gain=uniform(3, params.thrust_gain),
         wind=speed * jnp.stack([jnp.cos(heading), jnp.sin(heading), 0.0]))
 
 
