@@ -47,7 +47,7 @@ from flax import struct
 
 from jaxuav.env.protocol import EpisodeMetric
 from jaxuav.envs.uav import dynamics
-from jaxuav.envs.uav.env import UAVEnv
+from jaxuav.envs.uav.env import SHAPES, UAVEnv
 from jaxuav.envs.uav.types import EnvParams, EnvState
 
 # jaxuav's vehicle names and crazyflow's; the dynamics models crazyflow identified for each.
@@ -178,8 +178,6 @@ class CrazyflowUAVEnv(UAVEnv):
     def like(cls, env: UAVEnv, vehicle: str = "x500", dynamics: str = "so_rpy",
              dt: float = 0.5) -> "CrazyflowUAVEnv":
         """The crazyflow world of the same shapes as a point-mass UAVEnv."""
-        from jaxuav.envs.uav.env import SHAPES
-
         return cls(vehicle, dynamics, dt, **{k: getattr(env, k) for k in SHAPES})
 
     def check_params(self, params: EnvParams) -> list[str]:
