@@ -15,10 +15,11 @@ sensing radius) would not carry over; so the Crazyflie models are not offered.
 One policy step (params.dt, 0.5 s by default) of a flying UAV:
   1. the commanded acceleration a = max_accel * action (m/s^2; its norm limited to
      accel_norm_limit, as the envelope world does, inf by default) drives a reference: a double
-     integrator with the point mass's speed limits and geofence, v1 = limit(v0 + a dt),
-     p1 = clip(p0 + (v0 + v1) dt / 2). The reference is carried from step to step and
-     re-anchored to the vehicle's measured state where the two are more than REANCHOR_M apart
-     (a vehicle that fell behind is not made to chase a point it cannot reach);
+     integrator with the point mass's speed limits, v1 = limit(v0 + a dt), and a geofence
+     that brakes (`reference_step`), p1 = clip(p0 + (v0 + v1) dt / 2). The reference is
+     carried from step to step and re-anchored to the vehicle's measured state where the two
+     are more than REANCHOR_M apart (a vehicle that fell behind is not made to chase a point it
+     cannot reach);
   2. crazyflow's Mellinger state controller tracks that segment at CONTROL_HZ (position,
      velocity and feed-forward acceleration set-points, yaw 0) and its dynamics run at
      PHYSICS_HZ; wind (wind_mean + gust, m/s^2) is a disturbance force of mass * wind on the
@@ -112,10 +113,25 @@ def reference_step(pos: jax.Array, vel: jax.Array, accel: jax.Array, params: Env
                    ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """One dt of the reference for the commanded accel (N, 3): (pos, vel at its end, fence
     (N,) bool: clamped at a side wall or the ceiling). A continuous double integrator, so the
-    set-points within the step are p0 + v0 t + (v1 - v0) t^2 / (2 dt)."""
+    set-points within the step are p0 + v0 t + (v1 - v0) t^2 / (2 dt).
+
+    The geofence brakes: the speed toward a side wall or the ceiling at the step's end is at
+    most sqrt(2 b gap), b = max_accel (m/s^2) and gap the distance left to the wall then, so
+    the reference stops at a wall with at most b of braking instead of at once (which no
+    vehicle can follow: the point mass's instant stop put the X500 metres past the wall).
+    """
     vel1 = dynamics.limit_speed(vel + accel * params.dt, params)
-    raw = pos + 0.5 * (vel + vel1) * params.dt
     upper = jnp.stack([params.arena_size, params.arena_size, params.ceiling])
+    brake_dt = params.max_accel * params.dt
+    # v1 on the braking curve: v1^2 = 2 b (g0 - (v0 + v1) dt / 2), g0 the gap at the start.
+    def stopping_speed(gap, v_toward):
+        disc = brake_dt ** 2 - 4.0 * (brake_dt * v_toward - 2.0 * params.max_accel * gap)
+        return jnp.maximum(0.5 * (jnp.sqrt(jnp.maximum(disc, 0.0)) - brake_dt), 0.0)
+    v_up = stopping_speed(jnp.maximum(upper - pos, 0.0), vel)
+    v_down = stopping_speed(jnp.maximum(pos, 0.0), -vel)
+    braked = jnp.clip(vel1, -v_down, v_up)
+    vel1 = braked.at[:, 2].set(jnp.minimum(vel1[:, 2], v_up[:, 2]))  # the ground: no fence
+    raw = pos + 0.5 * (vel + vel1) * params.dt
     pos1 = jnp.clip(raw, 0.0, upper)
     clamped = pos1 != raw
     fence = jnp.any(clamped.at[:, 2].set(raw[:, 2] > params.ceiling), axis=-1)

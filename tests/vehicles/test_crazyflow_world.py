@@ -63,6 +63,24 @@ def test_it_tracks_a_known_reference_within_half_a_metre(world):
     assert not any(i["saturated"].any() for i in infos)
 
 
+def test_the_geofence_brakes_the_reference_and_the_vehicle_stays_inside(world):
+    env, params, _ = world
+    # The reference alone: at full speed toward a wall 20 m away, full command on.
+    pos, vel = jnp.array([[180.0, 100.0, 20.0]]), jnp.array([[12.0, 0.0, 0.0]])
+    full = jnp.array([[1.0, 0.0, 0.0]]) * params.max_accel
+    for _ in range(12):
+        pos1, vel1, _ = reference_step(pos, vel, full, params)
+        assert float(vel[0, 0] - vel1[0, 0]) <= params.max_accel * params.dt + 1e-4
+        pos, vel = pos1, vel1
+    assert float(pos[0, 0]) <= params.arena_size and float(vel[0, 0]) < 0.2
+    # Flown: both UAVs pushed into the -x wall from their starts, for 20 s.
+    _, start = env.reset(jax.random.key(7), params)
+    state, infos = fly(world, start, jnp.tile(jnp.array([[-1.0, 0.0, 0.0]]), (N, 1)), 40)
+    assert not any(i["crash_envelope"].any() for i in infos)
+    assert not np.asarray(state.crashed).any()
+    assert float(np.asarray(state.pos[:, 0]).max()) < 1.0  # it got there, and stopped
+
+
 def test_a_command_beyond_the_vehicles_thrust_is_reported(world):
     env, params, _ = world
     _, start = env.reset(jax.random.key(2), params)
