@@ -32,16 +32,19 @@ from jaxuav.config import ConfigError, override
 from jaxuav.envs import crazyflow
 from jaxuav.envs.uav import UAVEnv
 from jaxuav.evaluation import rollout_episode, rollout_stats
-from jaxuav.evaluation.summary import mean_ci, summarise
+from jaxuav.evaluation.summary import summarise
 from jaxuav.front import evaluate_front, format_front
 from jaxuav.policy import Policy, PolicyLoadError
+from jaxuav.stats import counts_of, paired, paired_counts
 
 
 @dataclasses.dataclass
 class EvaluationReport:
     """What `evaluate` measured; `to_dict()` is RUN_DIR/eval/metrics.json.
 
-    results: {policy name: {metric: {"mean", "ci95": [lo, hi]} or a number}} for policy_mean,
+    results: {policy name: {metric: {"mean", "ci95": [lo, hi], ...} or a number}} (rates with
+    their "events" and "trials", `jaxuav.evaluation.summary`; "return_minus_<baseline>" and
+    "crashes_vs_<baseline>" paired by scenario, `jaxuav.stats`) for policy_mean,
     policy_stochastic, each of the env's planners (e.g. reference) and random, all flown on the
     same scenarios; where a safety filter fits the env, also policy_mean_shielded and
     <planner>_shielded, whose rows hold "shield": how often the filter acted.
@@ -91,7 +94,7 @@ def evaluate(run_dir: str | Path, episodes: int = 1000, step: int | None = None,
         raise ConfigError([f"--sim: unknown {sim!r}; allowed: {', '.join(SIMS)}"])
     if sim == "crazyflow" and crazyflow.problems(vehicle, dynamics):
         raise ConfigError([f"--{line}" for line in crazyflow.problems(vehicle, dynamics)])
-    policy = _load_policy(run_dir, seed_index, step)
+    policy = load_policy(run_dir, seed_index, step)
     config = policy.config
     omega = policy.weights(weights)  # a malformed ω is refused before anything is flown
     changed = list(overrides) + (
@@ -143,19 +146,22 @@ def evaluate(run_dir: str | Path, episodes: int = 1000, step: int | None = None,
             if world_shielded is not None and name not in ("policy_stochastic", "random"):
                 policies[f"{prefix}{name}_shielded"] = (fn, carry, world_shielded, prefix)
     baseline = next(iter(planners), "random")
-    results, returns = {}, {}
+    results, returns, crashes = {}, {}, {}
     for name, (fn, carry, flown, _) in policies.items():
         stats = rollout_stats(flown, fn, key, episodes, params, init_carry=carry)
         results[name] = summarise(stats, flown, params, spec.report)
         if name.endswith("_shielded"):
             results[name]["shield"] = policy.shield.rates(stats)
         returns[name] = np.asarray(stats["return"])
-    # Every policy flew the same scenarios (same key), so the return difference to the
-    # baseline planner (in the same world) can be compared episode by episode: a much tighter
-    # interval than comparing the two means' own intervals.
+        crashes[name] = counts_of(stats["crashes"], n)
+    # Every policy flew the same scenarios (same key), so each is compared with the baseline
+    # planner (in the same world) episode by episode: the return's paired difference, and the
+    # crashes' exact sign test over the episodes where the two crashed a different number.
     for name, (*_, prefix) in policies.items():
-        results[name][f"return_minus_{baseline}"] = mean_ci(
-            returns[name] - returns[prefix + baseline])
+        results[name][f"return_minus_{baseline}"] = paired(returns[name],
+                                                           returns[prefix + baseline])
+        results[name][f"crashes_vs_{baseline}"] = paired_counts(crashes[name],
+                                                                crashes[prefix + baseline])
     out = Path(out) if out is not None else eval_dir(run_dir, seed_index)
     out.mkdir(parents=True, exist_ok=True)
     report = EvaluationReport(
@@ -200,8 +206,10 @@ def _policy_file(path: Path) -> Path | None:
     return None
 
 
-def _load_policy(path: Path, seed_index: int, step: int | None) -> Policy:
-    """A run's policy (seed `seed_index`, checkpoint `step`), or a saved policy file's."""
+def load_policy(path: str | Path, seed_index: int = 0, step: int | None = None) -> Policy:
+    """A run's policy (seed `seed_index`, checkpoint `step`), or a saved policy file's (the
+    file, or a folder holding one, e.g. an experiment's cell)."""
+    path = Path(path)
     file = _policy_file(path)
     if file is None:
         return Policy.load(path, seed_index, step)
@@ -218,10 +226,13 @@ def eval_dir(run_dir: Path, seed_index: int) -> Path:
 
 
 def format_table(report: EvaluationReport) -> str:
+    """The report as a text table. "crashed": UAVs crashed of the flights flown, as a rate and
+    a count; "p": the exact paired test of those crashes against the baseline's (two-sided);
+    returns with their 95% half-widths (the difference to the baseline paired by scenario)."""
     first = next(iter(report.results.values()))
     extra = [k for k in ("coverage",) if k in first]  # the env's headline metric, if it has one
     vs = f"vs {report.baseline}"
-    rows = [f"{'policy':<31} {'at goal':>8} {'team':>6} {'crashed':>8} "
+    rows = [f"{'policy':<31} {'at goal':>8} {'team':>6} {'crashed':>13} {'p':>6} "
             + "".join(f"{k:>9} " for k in extra)
             + f"{'return':>16} {vs:>16} {'length':>7} {'filtered':>8}"
             + (f" {'track m':>8}" if report.sim == "crazyflow" else "")]
@@ -230,9 +241,12 @@ def format_table(report: EvaluationReport) -> str:
         half = (ret["ci95"][1] - ret["ci95"][0]) / 2
         diff = r[f"return_minus_{report.baseline}"]
         diff_half = (diff["ci95"][1] - diff["ci95"][0]) / 2
+        crash = r["crash_rate"]
+        crashed = f"{crash['mean']:.2%} {crash['events']:>5}"
         filtered = f"{r['shield']['intervention_rate']:>8.1%}" if "shield" in r else ""
         rows.append(f"{name:<31} {r['success_rate']['mean']:>8.1%} "
-                    f"{r['team_success_rate']['mean']:>6.1%} {r['crash_rate']['mean']:>8.1%} "
+                    f"{r['team_success_rate']['mean']:>6.1%} {crashed:>13} "
+                    f"{r[f'crashes_vs_{report.baseline}']['p']:>6.3f} "
                     + "".join(f"{r[k]['mean']:>9.1%} " for k in extra)
                     + f"{ret['mean']:>+9.3f} ± {half:.3f} "
                     f"{diff['mean']:>+9.3f} ± {diff_half:.3f} "

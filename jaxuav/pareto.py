@@ -13,7 +13,6 @@ set (P, R), one row per policy/weight.
 - `hypervolume`: volume dominated by the normalised points above that reference point.
 - `expected_utility`: mean over p of w_p . J_p (a conditioned policy, scored at its own weights).
 - `set_expected_utility`: mean over w of max over s of w . J_s (best set member for each w).
-- `mean_ci`: mean and Student-t 95% interval over independent seeds.
 """
 
 from __future__ import annotations
@@ -135,19 +134,6 @@ def set_expected_utility(weights, points) -> float:
     if w.shape[1] != p.shape[1] or len(w) == 0 or len(p) == 0:
         raise ValueError(f"weights {w.shape} and points {p.shape} need the same R, non-empty")
     return float(np.mean(np.max(w @ p.T, axis=1)))
-
-
-def mean_ci(values) -> dict:
-    """{"mean", "ci95": [lo, hi], "n"}: Student-t 95% interval over independent seeds
-    (n=1: zero width)."""
-    from scipy import stats
-
-    v = np.asarray(values, dtype=np.float64).reshape(-1)
-    if v.size == 0 or np.isnan(v).any():
-        raise ValueError(f"mean_ci needs non-empty values without NaN, got {v.tolist()}")
-    mean, n = float(v.mean()), int(v.size)
-    half = 0.0 if n == 1 else float(stats.t.ppf(0.975, n - 1) * v.std(ddof=1) / np.sqrt(n))
-    return {"mean": mean, "ci95": [mean - half, mean + half], "n": n}
 
 
 def plot_front(sets: dict, path_2d, path_3d, names=("time", "safety", "coverage"), title: str = ""):

@@ -212,22 +212,29 @@ def _keep_size(config: jconfig.Config) -> list[str]:
 def fly_baseline(kind: str, config: jconfig.Config, episodes: int, eval_seed: int,
                  shielded: bool = False, pso_config=None) -> dict:
     """Summary of a non-learning planner (reference, pso, random) flying `config`'s env, the
-    reference optionally through the safety filter (with the config's filter settings)."""
-    env, params = registry.make_from(config.env)
-    key = jax.random.key(eval_seed)
-    flown = env
-    if kind == "pso":
-        from jaxuav.baselines.pso import pso_policy
+    reference and pso optionally through the safety filter (with the config's filter
+    settings; pso plans on the bare env's state and its actions are filtered)."""
+    return summarise(*planner_stats(kind, config, episodes, eval_seed, shielded, pso_config),
+                     registry.spec(config.env.id).report)
 
-        # The same episodes (reset keys, gusts) as any other policy flown with this key.
+
+def planner_stats(kind: str, config: jconfig.Config, episodes: int, eval_seed: int,
+                 shielded: bool, pso_config) -> tuple[dict, object, object]:
+    """(per-episode statistics, env flown, params) of `fly_baseline`."""
+    env, params = registry.make_from(config.env)
+    key = jax.random.key(eval_seed)  # the same episodes (reset keys, gusts) as any policy's
+    flown = env
+    if shielded:
+        shield = registry.shield_of(config.env.id)
+        flown = shield.wrap(env, shield.settings(config.safety.settings()))
+    if kind == "pso":
+        from jaxuav.baselines.pso import on_inner_state, pso_policy
+
         fn, carry = pso_policy(env, params, pso_config)
-        stats = rollout_stats(env, fn, key, episodes, params, carry, with_state=True)
+        stats = rollout_stats(flown, on_inner_state(fn) if shielded else fn, key, episodes,
+                              params, carry, with_state=True)
     else:
         fn = reference_policy(env, params) if kind == "reference" else \
             random_policy(env.action_size)
-        if shielded:
-            shield = registry.shield_of(config.env.id)
-            flown = shield.wrap(env, shield.settings(config.safety.settings()))
         stats = rollout_stats(flown, fn, key, episodes, params)
-    return summarise({k: np.asarray(v) for k, v in stats.items()}, flown, params,
-                     registry.spec(config.env.id).report)
+    return {k: np.asarray(v) for k, v in stats.items()}, flown, params

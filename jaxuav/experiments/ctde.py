@@ -11,6 +11,7 @@ different N are per-UAV numbers. One check: seed 0 at 4 UAVs trained for twice t
 from __future__ import annotations
 
 from jaxuav.experiments import report as rp
+from jaxuav.stats import verdict, welch
 from jaxuav.experiments.experiment import Context, Experiment, missing, results_of
 
 CRITICS = {"centralised": "CTDE (centralised critic)", "local": "independent (local critic)"}
@@ -51,19 +52,19 @@ class CTDEvsIndependent(Experiment):
 
         answers = []
         for n in ctx.counts:
-            d_ret = rp.welch(scores((n, "centralised"), "return"), scores((n, "local"), "return"))
-            d_suc = rp.welch(scores((n, "centralised"), "success_rate"),
+            d_ret = welch(scores((n, "centralised"), "return"), scores((n, "local"), "return"))
+            d_suc = welch(scores((n, "centralised"), "success_rate"),
                              scores((n, "local"), "success_rate"))
             answers.append({"num_uavs": n, "return_difference": d_ret,
                             "success_difference": d_suc,
-                            "verdict": rp.verdict(d_ret, "CTDE better", "independent better")})
+                            "verdict": verdict(d_ret, "CTDE better", "independent better")})
         scaling = []
         for a, b in zip(ctx.counts, ctx.counts[1:]):
-            d = rp.welch(scores((b, "centralised"), "return"), scores((a, "centralised"), "return"))
-            s = rp.welch(scores((b, "centralised"), "success_rate"),
+            d = welch(scores((b, "centralised"), "return"), scores((a, "centralised"), "return"))
+            s = welch(scores((b, "centralised"), "success_rate"),
                          scores((a, "centralised"), "success_rate"))
             scaling.append({"from": a, "to": b, "return_change": d, "success_change": s,
-                            "verdict": rp.verdict(d, "rises", "drops", "no clear change")})
+                            "verdict": verdict(d, "rises", "drops", "no clear change")})
         checks = self.check_cells(ctx)
         check = {c: records[cell.name]["result"]["eval"] for c, cell in checks.items()
                  if cell.name in records}

@@ -3,7 +3,7 @@
 Each training seed is one independent sample: a cell's score is its mean over the evaluation
 episodes, and a group's interval is the Student-t 95% interval over its seeds (so it holds the
 seed-to-seed spread, not only the episode noise). Differences between two groups use Welch's
-interval (unequal variances).
+interval (unequal variances). The statistics themselves are `jaxuav.stats`'.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy import stats  # noqa: E402
 
-from jaxuav.pareto import mean_ci  # noqa: E402
+from jaxuav.stats import mean_ci, rate  # noqa: E402
 
 # (summary key, column title, format): the final metrics every table reports.
 METRICS = (("return", "return", "+.3f"), ("success_rate", "at target", ".1%"),
@@ -38,26 +38,6 @@ def over_seeds(values) -> dict | None:
     return mean_ci(v) if v.size else None
 
 
-def welch(a, b) -> dict | None:
-    """Mean of a - mean of b with Welch's 95% interval; None with fewer than 2 of each."""
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    if len(a) < 2 or len(b) < 2:
-        return None
-    va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)
-    diff, se = float(a.mean() - b.mean()), float(np.sqrt(va + vb))
-    dof = (va + vb) ** 2 / max(va ** 2 / (len(a) - 1) + vb ** 2 / (len(b) - 1), 1e-300)
-    half = float(stats.t.ppf(0.975, dof) * se) if se > 0 else 0.0
-    return {"mean": diff, "ci95": [diff - half, diff + half], "n": [len(a), len(b)]}
-
-
-def verdict(d: dict | None, better: str, worse: str, same: str = "no clear difference") -> str:
-    """Words for a difference interval: better if it lies above 0, worse if below."""
-    if d is None:
-        return "not enough seeds"
-    lo, hi = d["ci95"]
-    return better if lo > 0 else worse if hi < 0 else same
-
-
 def pair(summary: dict | None) -> str:
     """"return, at target" of one evaluation summary ("-" if missing)."""
     if summary is None:
@@ -66,17 +46,28 @@ def pair(summary: dict | None) -> str:
 
 
 def fmt(ci: dict | None, spec: str) -> str:
+    """A mean or rate with its interval; a rate (with "events") also its count of trials."""
     if ci is None:
         return "-"
     lo, hi = ci["ci95"]
+    count = f", {ci['events']} of {ci['trials']}" if "events" in ci else ""
     if ci.get("n", 2) == 1 or lo == hi:
-        return f"{ci['mean']:{spec}}"
-    return f"{ci['mean']:{spec}} [{lo:{spec}}, {hi:{spec}}]"
+        return f"{ci['mean']:{spec}}{count}"
+    return f"{ci['mean']:{spec}} [{lo:{spec}}, {hi:{spec}}]{count}"
 
 
 def group_metrics(summaries: list[dict]) -> dict:
-    """{metric: mean_ci over seeds} of the evaluation summaries of a group's seeds."""
-    return {key: over_seeds([score(s, key) for s in summaries]) for key, _, _ in METRICS}
+    """{metric: interval} of the evaluation summaries of a group's seeds: a rate that every
+    summary counts (events of trials) is pooled over the seeds' flights with its exact
+    interval; any other metric is the Student-t interval over the seeds' means."""
+    out = {}
+    for key, _, _ in METRICS:
+        entries = [s.get(key) for s in summaries]
+        if entries and all(isinstance(e, dict) and "events" in e for e in entries):
+            out[key] = rate(sum(e["events"] for e in entries), sum(e["trials"] for e in entries))
+        else:
+            out[key] = over_seeds([score(s, key) for s in summaries])
+    return out
 
 
 def metrics_table(rows: dict[str, dict], seeds: dict[str, int], first: str = "") -> str:

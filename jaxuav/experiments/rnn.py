@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from jaxuav.experiments import report as rp
+from jaxuav.stats import verdict, welch
 from jaxuav.experiments.cells import scene_overrides
 from jaxuav.experiments.experiment import Context, Experiment, missing, results_of
 
@@ -74,16 +75,16 @@ class RNNPlacement(Experiment):
             seeds = {_label(p): len(evals[(s, p)]) for (s, p) in groups
                      if s == sensing and evals[(s, p)]}
             best = self.best(ctx, records, sensing)
-            answers = {f"{p} - none": rp.welch(scores((sensing, p)), scores((sensing, "none")))
+            answers = {f"{p} - none": welch(scores((sensing, p)), scores((sensing, "none")))
                        for p in PLACEMENTS[1:]}
             if best:
-                answers[f"gru-{best} - {best}"] = rp.welch(scores((sensing, f"gru-{best}")),
+                answers[f"gru-{best} - {best}"] = welch(scores((sensing, f"gru-{best}")),
                                                           scores((sensing, best)))
             md += [f"### {sensing} sensing\n", rp.metrics_table(rows, seeds, "RNN placement"),
                    "", "| difference in return (Welch 95%) | value | verdict |",
                    "|---|---|---|"]
             md += [f"| {k} | {rp.fmt(d, '+.3f')} | "
-                   f"{rp.verdict(d, 'first better', 'second better')} |"
+                   f"{verdict(d, 'first better', 'second better')} |"
                    for k, d in answers.items()]
             md.append(f"\nbest LSTM placement by mean return: {best or 'pending (cells missing)'}"
                       "\n")
@@ -95,7 +96,7 @@ class RNNPlacement(Experiment):
                    "|---|---|---|---|"]
             md += [f"| {_label(p)} | {rp.fmt(v['mean'], '+.3f')} | "
                    f"{rp.fmt(v['minus_none'], '+.3f')} | "
-                   f"{rp.verdict(v['minus_none'], 'faster', 'slower') if p != 'none' else ''} |"
+                   f"{verdict(v['minus_none'], 'faster', 'slower') if p != 'none' else ''} |"
                    for p, v in speed.items()]
             md.append("")
             data.setdefault("convergence", {})[sensing] = speed
@@ -135,7 +136,7 @@ class RNNPlacement(Experiment):
         auc = {p: [float(np.mean(r["curve"]["return"])) for r in results_of(records, c)]
                for (s, p), c in groups.items() if s == sensing}
         return {p: {"mean": rp.over_seeds(v),
-                    "minus_none": None if p == "none" else rp.welch(v, auc.get("none", []))}
+                    "minus_none": None if p == "none" else welch(v, auc.get("none", []))}
                 for p, v in auc.items() if v}
 
 

@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from scipy import stats
 
 from conftest import CONFIGS
 from jaxuav import config as config_module
@@ -50,14 +51,21 @@ def test_evaluate_writes_artefacts_with_consistent_metrics(run_dir, cli):
     for name in ("policy_mean_shielded", "reference_shielded"):  # the safety filter's share
         shield = metrics["results"][name]["shield"]
         assert 0 <= shield["intervention_rate"] <= 1 and shield["mean_change"] >= 0
+    env_uavs = metrics["num_uavs"]
     for name, r in metrics["results"].items():
         total = (r["success_rate"]["mean"] + r["crash_rate"]["mean"]
                  + r["still_flying_rate"]["mean"])
         assert total == pytest.approx(1.0, abs=1e-6), name
-        causes = sum(r[f"crash_rate_{c}"]["mean"] for c in ("ground", "obstacle", "uav"))
-        assert causes == pytest.approx(r["crash_rate"]["mean"], abs=1e-6)
+        causes = sum(r[f"crash_rate_{c}"]["events"] for c in ("ground", "obstacle", "uav"))
+        crashed = r["crash_rate"]
+        assert causes == crashed["events"]  # rates are counts of UAV flights, exact intervals
+        assert crashed["trials"] == r["agent_flights"] == EPISODES * env_uavs
+        assert 0.0 <= crashed["ci95"][0] <= crashed["mean"] <= crashed["ci95"][1] <= 1.0
         assert 0.0 <= r["coverage"]["mean"] <= 1.0
         assert r["episodes"] == EPISODES
+        vs = r["crashes_vs_reference"]  # paired by scenario: the sign test's counts
+        assert vs["a_more"] + vs["b_more"] <= EPISODES and 0 <= vs["p"] <= 1
+    assert metrics["results"]["reference"]["crashes_vs_reference"]["p"] == 1.0
     # The reference row is the reference controller flown on the scenarios of the evaluation
     # seed (1000 by default), the same ones the policy met: recomputed here, and its paired
     # differences are episode by episode against those same returns.
@@ -66,7 +74,7 @@ def test_evaluate_writes_artefacts_with_consistent_metrics(run_dir, cli):
     ref = rollout_stats(env, reference_policy(env, params), jax.random.key(1000), EPISODES,
                         params)
     returns = np.asarray(ref["return"], np.float64)
-    half = 1.96 * returns.std(ddof=1) / np.sqrt(EPISODES)
+    half = stats.t.ppf(0.975, EPISODES - 1) * returns.std(ddof=1) / np.sqrt(EPISODES)
     row = metrics["results"]["reference"]["return"]
     assert row["mean"] == pytest.approx(returns.mean(), abs=1e-5)
     assert row["ci95"] == pytest.approx([returns.mean() - half, returns.mean() + half], abs=1e-5)

@@ -1,7 +1,5 @@
 """`jaxuav.pareto` on hand-computed examples: weight grids, dominance, hypervolume,
-normalisation, expected utility, confidence intervals and the front plots."""
-
-import math
+normalisation, expected utility and the front plots."""
 
 import numpy as np
 import pytest
@@ -10,7 +8,6 @@ from jaxuav.pareto import (
     Normalisation,
     expected_utility,
     hypervolume,
-    mean_ci,
     nondominated,
     plot_front,
     set_expected_utility,
@@ -93,17 +90,6 @@ def test_expected_utilities_by_hand():
     assert set_expected_utility(w, pts[2:]) == pytest.approx(1.0)
     with pytest.raises(ValueError):
         expected_utility(w, j[:1])
-
-
-def test_mean_ci():
-    ci = mean_ci([1.0, 2.0, 3.0])
-    assert ci["mean"] == pytest.approx(2.0) and ci["n"] == 3
-    lo, hi = ci["ci95"]
-    assert lo < 2.0 < hi
-    assert (hi - lo) / 2 == pytest.approx(4.303 / math.sqrt(3), abs=1e-3)
-    assert mean_ci([5.0]) == {"mean": 5.0, "ci95": [5.0, 5.0], "n": 1}
-    with pytest.raises(ValueError):
-        mean_ci([1.0, float("nan")])
 
 
 def test_plot_front_writes_pngs(tmp_path):

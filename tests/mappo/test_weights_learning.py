@@ -16,7 +16,7 @@ import pytest
 from conftest import train_in_one_program
 from jaxuav.algorithms import make_algorithm
 from jaxuav.config import load
-from jaxuav.evaluation.summary import mean_ci
+from jaxuav.stats import mean_ci
 from jaxuav.policy import Policy
 from jaxuav.registry import make_env
 

@@ -6,19 +6,22 @@ from __future__ import annotations
 
 import numpy as np
 
+from jaxuav.stats import Counts, counts_of
+
 
 def report(stats: dict, env, params) -> dict:
     """Entries of `summarise` for per-episode statistics of a UAV env (or a wrapper of one):
-    per-episode arrays (the summary gives their mean and CI), or single numbers, or None
-    where there is nothing to measure."""
+    per-episode arrays (the summary gives their mean and CI), `Counts` of UAVs (rates with
+    exact intervals: crashes by cause, still flying), or single numbers, or None where there
+    is nothing to measure."""
     num_uavs, dt = env.num_agents, float(params.dt)
     arrival = np.where(stats["arrival_step"] >= 0, stats["arrival_step"] * dt, np.nan)
     arrived_any = np.isfinite(arrival).any(-1)
     finite_sep = np.where(np.isfinite(stats["min_separation"]), stats["min_separation"], np.nan)
     # ground, obstacle, uav; a vehicle model adds its own (jaxuav.envs.crazyflow: flip, ...)
-    causes = {k[len("crash_"):]: v / num_uavs for k, v in stats.items()
-              if k.startswith("crash_")}
-    still = 1.0 - stats["arrivals"] - stats["crashes"]
+    causes = {k[len("crash_"):]: Counts(np.asarray(v, np.int64), num_uavs)
+              for k, v in stats.items() if k.startswith("crash_")}
+    still = counts_of(1.0 - stats["arrivals"] - stats["crashes"], num_uavs)
     vehicle = {f"{k}_m" if k == "tracking_error" else k: stats[k]
                for k in ("tracking_error", "saturated_steps") if k in stats}
     return {
