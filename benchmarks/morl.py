@@ -20,6 +20,7 @@ exist, naming the missing ones.
 
     python benchmarks/morl.py [--seeds 3] [--steps 500000] [--episodes 1000] [--runs runs/morl]
     python benchmarks/morl.py --report
+    python benchmarks/morl.py --from-record benchmarks/results/morl.json   # the committed cells
     python benchmarks/morl.py --quick          # minutes: tiny runs, 2 seeds, same code path
 """
 
@@ -39,6 +40,7 @@ from jaxuav.front import fly
 from jaxuav.envs.uav import UAVEnv
 from jaxuav.policy import Policy
 from jaxuav.registry import make_env
+from jaxuav.stats import mean_ci
 from jaxuav.host.session import run
 from common import default_out, write_results  # benchmarks/common.py
 
@@ -118,21 +120,92 @@ def report(records: dict[str, dict], all_cells: dict, seeds: int) -> dict:
     table = {}
     for label, per_seed in sets.items():
         hv = [pareto.hypervolume(J, norm) for J, _, _ in per_seed.values()]
-        table[label] = {"seeds": sorted(per_seed), "hypervolume": pareto.mean_ci(hv),
-                        "expected_utility": pareto.mean_ci([eu for _, eu, _ in per_seed.values()]),
-                        "train_s": pareto.mean_ci([t for _, _, t in per_seed.values()]),
+        table[label] = {"seeds": sorted(per_seed), "hypervolume": mean_ci(hv),
+                        "expected_utility": mean_ci([eu for _, eu, _ in per_seed.values()]),
+                        "train_s": mean_ci([t for _, _, t in per_seed.values()]),
                         "hypervolume_per_seed": hv}
     fixed = sets.get("fixed (one policy per ω)", {})
     for label, per_seed in sets.items():
         common = sorted(set(per_seed) & set(fixed))
         if label.startswith("conditioned") and common:
-            table[label]["hypervolume_ratio_to_fixed"] = pareto.mean_ci(
+            table[label]["hypervolume_ratio_to_fixed"] = mean_ci(
                 [pareto.hypervolume(per_seed[s][0], norm) / pareto.hypervolume(fixed[s][0], norm)
                  for s in common])
     return {"table": table, "missing": sorted(set(all_cells) - set(records)),
             "normalisation": None if norm is None else {
                 "lower": norm.lower.tolist(), "upper": norm.upper.tolist(),
                 "margin": norm.margin}}
+
+
+MARGINS = (0.1, 0.5, 1.0)  # hypervolume reference points: this share of each range below
+MOST_CRASHED = 0.5  # "without the crashers": fixed policies that crash more than this share
+
+
+def robustness(records: dict[str, dict], seeds: int) -> dict:
+    """Whether the conditioned policy's lead holds at every free choice: the hypervolume ratio
+    to the fixed set (steps of all) at each reference-point margin, under two normalisations
+    (min-max over every point; over the points of policies that crash at most MOST_CRASHED of
+    their UAVs, leaving out the fixed policies that lean on crashing); and the expected utility
+    paired by seed and by ω (conditioned ω.J(π, ω) minus the fixed set's best member's)."""
+    per_seed = {}
+    for s in range(seeds):
+        fixed = [records.get(f"fixed-{i}-s{s}") for i in range(len(TRAIN_GRID))]
+        cond = records.get(f"cond6x-s{s}")
+        if all(fixed) and cond:
+            per_seed[s] = ([r["points"][0] for r in fixed], cond["points"])
+    if not per_seed:
+        return {}
+    def objectives(points):
+        return np.array([p["objectives"] for p in points])
+
+    def at_train_grid(points):
+        by_w = {tuple(np.round(p["weights"], 6)): p for p in points}
+        return [by_w[tuple(np.round(w, 6))] for w in TRAIN_GRID]
+
+    everything = [pt for f, c in per_seed.values() for pt in f + at_train_grid(c)]
+    bounds = {"every point": everything,
+              f"crashing at most {MOST_CRASHED:.0%}": [
+                  pt for pt in everything if pt["crash_rate"]["mean"] <= MOST_CRASHED]}
+    hv = {}
+    for norm_name, pts in bounds.items():
+        for margin in MARGINS:
+            norm = pareto.Normalisation.of(objectives(pts), margin=margin)
+            ratios = [pareto.hypervolume(objectives(at_train_grid(c)), norm)
+                      / pareto.hypervolume(objectives(f), norm) for f, c in per_seed.values()]
+            hv[f"{norm_name}, margin {margin:g}"] = {
+                **mean_ci(ratios), "per_seed": ratios,
+                "seeds_above_1": int(sum(r > 1 for r in ratios)),
+                "left_out": sorted({f"{pt['weights']}" for pt in everything if pt not in pts})}
+    by_omega, seed_diffs = [], []
+    for f, c in per_seed.values():
+        Jf = objectives(f)
+        Jc = _at(c, EVAL_GRID)
+        d = [float(w @ jc - np.max(Jf @ w)) for w, jc in zip(EVAL_GRID, Jc)]
+        by_omega.extend(d)
+        seed_diffs.append(float(np.mean(d)))
+    return {"hypervolume_ratio": hv,
+            "expected_utility_difference": {
+                "paired_by_seed": mean_ci(seed_diffs), "per_seed": seed_diffs,
+                "omega_seed_pairs": len(by_omega),
+                "conditioned_higher": int(sum(d > 0 for d in by_omega))}}
+
+
+def format_robustness(rob: dict) -> str:
+    if not rob:
+        return ""
+    rows = ["| normalisation, reference point | HV conditioned (steps of all) / fixed set | "
+            "per seed | seeds above 100% |", "|---|---|---|---|"]
+    for label, r in rob["hypervolume_ratio"].items():
+        rows.append(f"| {label} | {r['mean']:.1%} [{r['ci95'][0]:.1%}, {r['ci95'][1]:.1%}] | "
+                    f"{', '.join(f'{x:.1%}' for x in r['per_seed'])} | "
+                    f"{r['seeds_above_1']} of {len(r['per_seed'])} |")
+    eu = rob["expected_utility_difference"]
+    d = eu["paired_by_seed"]
+    rows.append(f"\nexpected utility, conditioned minus fixed set, paired by seed: "
+                f"{d['mean']:+.4f} [{d['ci95'][0]:+.4f}, {d['ci95'][1]:+.4f}] "
+                f"({len(eu['per_seed'])} seeds); higher at {eu['conditioned_higher']} of "
+                f"{eu['omega_seed_pairs']} (ω, seed) pairs")
+    return "\n".join(rows)
 
 
 def format_report(rep: dict) -> str:
@@ -178,15 +251,23 @@ def main() -> None:
                                      "with --quick, in the runs folder)")
     ap.add_argument("--quick", action="store_true", help="tiny runs, 2 seeds")
     ap.add_argument("--report", action="store_true", help="tables from the finished cells")
+    ap.add_argument("--from-record", help="tables from a results JSON's cells (e.g. the "
+                                          "committed benchmarks/results/morl.json): no runs")
     args = ap.parse_args()
     if args.quick:
         args.seeds, args.steps, args.episodes = 2, 2048, 50
         args.runs = args.runs if args.runs != "runs/morl" else "runs/morl-quick"
     runs = Path(args.runs)
     grid = cells(args.seeds, args.steps, args.quick)
-    records = {}
+    records, recorded = {}, None
+    if args.from_record:
+        recorded = json.loads(Path(args.from_record).read_text())
+        records = {n: r for n, r in recorded["cells"].items() if n in grid}
+        grid_left = {}
+    else:
+        grid_left = grid
     start, done_now = time.perf_counter(), 0
-    for k, (name, overrides) in enumerate(grid.items()):
+    for k, (name, overrides) in enumerate(grid_left.items()):
         if args.report:
             path = runs / name / "cell.json"
             if path.exists():
@@ -202,17 +283,22 @@ def main() -> None:
               f"evaluated in {records[name]['eval_s']:.0f} s; about {eta / 60:.0f} min left",
               flush=True)
     rep = report(records, grid, args.seeds)
+    rep["robustness"] = robustness(records, args.seeds)
     print(format_report(rep))
+    print(format_robustness(rep["robustness"]))
     figure_2d = Path(args.figure or (runs / "pareto_front.png" if args.quick
                                      else "docs/pareto_front.png"))
     figure(records, 0, figure_2d, figure_2d.with_name(figure_2d.stem + "_3d.png"))
     out = args.out or default_out(__file__, "morl-quick.json" if args.quick else "morl.json")
-    write_results(out, {"command": vars(args), "steps_per_fixed_policy": args.steps,
+    trained_on = recorded.get("trained_on", recorded["machine"]) if args.from_record else None
+    write_results(out, {"command": vars(args), "trained_on": trained_on,
+                        "steps_per_fixed_policy": args.steps,
                         "train_grid": TRAIN_GRID.tolist(), "eval_grid": EVAL_GRID.tolist(),
                         "eval_seed": EVAL_SEED, **rep,
                         "cells": {n: {k: v for k, v in r.items() if k != "config"}
                                   for n, r in records.items()}})
-    Path(out).with_suffix(".md").write_text(format_report(rep) + "\n")
+    Path(out).with_suffix(".md").write_text(format_report(rep) + "\n\n"
+                                            + format_robustness(rep["robustness"]) + "\n")
 
 
 if __name__ == "__main__":

@@ -34,3 +34,20 @@ def test_a_committed_policy_file_flies():
     action, _ = policy.act(obs, policy.init_hidden(env.num_agents),
                            jax.numpy.ones(env.num_agents, bool), shielded=False)
     assert action.shape == (env.num_agents, 3) and np.all(np.abs(np.asarray(action)) <= 1)
+
+
+def test_the_morl_tables_regenerate_from_the_committed_record(tmp_path):
+    """`benchmarks/morl.py --from-record` rebuilds the MORL tables, robustness included, from
+    the committed cells alone: byte for byte the committed morl.md."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "morl.json"
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "morl.py"), "--from-record",
+         str(ROOT / "benchmarks" / "results" / "morl.json"), "--out", str(out),
+         "--figure", str(tmp_path / "front.png")], capture_output=True, text=True, cwd=ROOT)
+    assert done.returncode == 0, done.stderr[-2000:]
+    made = out.with_suffix(".md").read_text()
+    assert made == (ROOT / "benchmarks" / "results" / "morl.md").read_text()
+    assert "every point, margin 0.5 | 101.5%" in made  # the lead depends on the margin
