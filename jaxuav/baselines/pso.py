@@ -312,3 +312,12 @@ def pso_policy(env, params: EnvParams, config: PSOConfig | None = None
                     clock=jnp.zeros((), jnp.int32))
     return Partial(fn, params), init
 
+
+def _on_inner(policy_fn, key, obs, carry, done, state):
+    return policy_fn(key, obs, carry, done, state.env_state)
+
+
+def on_inner_state(policy_fn: Partial) -> Partial:
+    """The planner's policy_fn for an env wrapped around the UAVEnv (e.g. the safety filter's
+    `Shielded`, whose state holds the UAVEnv's as `env_state`): it plans on the inner state."""
+    return Partial(_on_inner, policy_fn)

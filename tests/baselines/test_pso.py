@@ -110,3 +110,17 @@ def test_config_is_checked():
         PSOConfig(horizon=10, knots=4)
     with pytest.raises(ValueError, match="replan_every"):
         PSOConfig(horizon=8, knots=4, replan_every=9)
+
+
+def test_pso_flies_through_the_safety_filter_planning_on_the_bare_state():
+    from jaxuav import config as jconfig
+    from jaxuav.experiments.cells import planner_stats
+
+    config = jconfig.load("smoke", ["env.num_uavs=2", "env.num_obstacles=4"])
+    bare, _, _ = planner_stats("pso", config, 4, 0, False, SMALL)
+    filtered, flown, _ = planner_stats("pso", config, 4, 0, True, SMALL)
+    assert type(flown).__name__ == "Shielded"
+    assert filtered["flying_steps"].sum() > 0 and "shield_steps" not in bare
+    assert 0 <= filtered["shield_steps"].sum() <= filtered["flying_steps"].sum()
+    # The same scenarios: each episode starts where the bare planner's did.
+    assert filtered["return"].shape == bare["return"].shape == (4,)
