@@ -75,23 +75,22 @@ def draw(key: jax.Array, params: EnvParams, num_uavs: int) -> Envelope:
 
 def flyable(accel: jax.Array, thrust_accel: jax.Array, params: EnvParams) -> jax.Array:
     """(N, 3) the commanded accelerations made flyable (step 2 of the module docstring);
-    exactly `accel` where no limit binds."""
-    up = jnp.array([0.0, 0.0, GRAVITY])
-    f = accel + up
-    horizontal = dynamics.norm(f[:, :2], 1e-12)
+    exactly `accel` where no limit binds. Written per component, without slices or
+    concatenations, so XLA fuses it into one loop (it is on every step's path)."""
+    fx, fy, fz = accel[:, 0], accel[:, 1], accel[:, 2] + GRAVITY
+    horizontal = jnp.sqrt(fx * fx + fy * fy + 1e-12)
     tan_tilt = jnp.tan(jnp.deg2rad(jnp.minimum(params.max_tilt_deg, 89.99)))
     allowed_h = jnp.where(params.max_tilt_deg >= 180.0, jnp.inf,
-                          jnp.maximum(f[:, 2], 0.0) * tan_tilt)
-    tilt_binds = horizontal > allowed_h
-    scale_h = jnp.where(tilt_binds, allowed_h / horizontal, 1.0)
-    g = jnp.concatenate([f[:, :2] * scale_h[:, None], f[:, 2:]], -1)
-    size = dynamics.norm(g, 1e-12)
-    thrust_binds = size > thrust_accel
-    g = jnp.where(thrust_binds[:, None], g * (thrust_accel / size)[:, None], g)
-    floor_binds = g[:, 2] < params.min_thrust_accel
-    g = g.at[:, 2].set(jnp.where(floor_binds, params.min_thrust_accel, g[:, 2]))
-    binds = tilt_binds | thrust_binds | floor_binds
-    return jnp.where(binds[:, None], g - up, accel)
+                          jnp.maximum(fz, 0.0) * tan_tilt)
+    tilt = jnp.minimum(1.0, allowed_h / horizontal)  # the horizontal part's scale
+    gx, gy = fx * tilt, fy * tilt
+    size = jnp.sqrt(gx * gx + gy * gy + fz * fz + 1e-12)
+    thrust = jnp.minimum(1.0, thrust_accel / size)  # the whole thrust's scale
+    gz = fz * thrust
+    binds = (horizontal > allowed_h) | (size > thrust_accel) | (gz < params.min_thrust_accel)
+    limited = jnp.stack([gx * thrust, gy * thrust,
+                         jnp.maximum(gz, params.min_thrust_accel) - GRAVITY], -1)
+    return jnp.where(binds[:, None], limited, accel)
 
 
 class EnvelopeUAVEnv(UAVEnv):
