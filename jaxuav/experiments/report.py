@@ -38,6 +38,22 @@ def over_seeds(values) -> dict | None:
     return mean_ci(v) if v.size else None
 
 
+def with_counts(summary: dict, num_agents: int) -> dict:
+    """An evaluation summary whose rates are counts with exact intervals. A record written
+    before rates were counts holds per-episode means; each episode's fraction was a count of
+    num_agents (teams: of 1), so the counts are mean x trials, rounded."""
+    out = dict(summary)
+    episodes = int(summary.get("episodes", 0))
+    for key, value in summary.items():
+        is_rate = key in ("success_rate", "crash_rate", "still_flying_rate") or \
+            key.startswith("crash_rate_")
+        if (is_rate or key == "team_success_rate") and isinstance(value, dict) \
+                and "events" not in value and episodes:
+            trials = episodes * (1 if key == "team_success_rate" else num_agents)
+            out[key] = rate(round(value["mean"] * trials), trials)
+    return out
+
+
 def pair(summary: dict | None) -> str:
     """"return, at target" of one evaluation summary ("-" if missing)."""
     if summary is None:
@@ -50,7 +66,7 @@ def fmt(ci: dict | None, spec: str) -> str:
     if ci is None:
         return "-"
     lo, hi = ci["ci95"]
-    count = f", {ci['events']} of {ci['trials']}" if "events" in ci else ""
+    count = f" ({ci['events']}/{ci['trials']})" if "events" in ci else ""
     if ci.get("n", 2) == 1 or lo == hi:
         return f"{ci['mean']:{spec}}{count}"
     return f"{ci['mean']:{spec}} [{lo:{spec}}, {hi:{spec}}]{count}"

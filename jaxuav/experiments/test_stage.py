@@ -3,8 +3,8 @@ on the same held-out scenes, including scenes none of them trained on.
 
 Policies: every default-sensing group of ctde-vs-independent and rnn-placement at the base
 team size (MAPPO with LSTM in both, independent critics, no RNN, LSTM in the actor or critic
-only, GRU at the best placement), each with all its seeds and with its best seed (the highest
-evaluation return on the training scene), and MAPPO through the safety filter; the reference
+only, GRU at the best placement), each with all its seeds, and MAPPO through the safety
+filter; the reference
 controller (bare and filtered), the particle-swarm planner and uniform random actions.
 Scenes: UAV-v0 (the training scene), UAV-dense-v0 (16 obstacles), UAV-windy-v0 (gusts and
 cross-wind) and UAV-8-v0 (twice the UAVs the policies were trained with).
@@ -14,11 +14,14 @@ from __future__ import annotations
 
 from dataclasses import asdict
 
+from jaxuav import config as jconfig
 from jaxuav.experiments import report as rp
-from jaxuav.experiments.cells import EVAL_SEED, baseline_cell, fly_cell, num_agents
+from jaxuav.experiments.cells import (EVAL_SEED, baseline_cell, fly_cell, num_agents,
+                                     scene_overrides)
 from jaxuav.experiments.ctde import CTDEvsIndependent
 from jaxuav.experiments.experiment import Context, Experiment, missing
 from jaxuav.experiments.rnn import RNNPlacement
+from jaxuav.stats import verdict
 
 SCENES = ("UAV-v0", "UAV-dense-v0", "UAV-windy-v0", "UAV-8-v0")
 BASELINE_LABELS = {("reference", False): "reference controller",
@@ -69,45 +72,51 @@ class TestStage(Experiment):
         return [*self.baseline_cells(ctx).values(), *training, *flying]
 
     def report(self, ctx, records):
-        groups = self.policy_groups(ctx, records)
         fly = self.fly_cells(ctx, records)
         base = self.baseline_cells(ctx)
-        md, data = [], {"scenes": {}, "best_seed": {}}
+        md, data = [], {"scenes": {}, "differences": {}}
         bars = {}
         for scene in SCENES:
-            rows, seeds = {}, {}
+            n = num_agents(jconfig.override(ctx.base(), scene_overrides(scene)))
+            rows, seeds, per_seed = {}, {}, {}
             for (label, sc, shielded), cells in fly.items():
                 if sc != scene:
                     continue
                 name = label + (" + safety filter" if shielded else "")
-                done = [c for c in cells if c.name in records]
+                done = [rp.with_counts(records[c.name]["result"], n) for c in cells
+                        if c.name in records]
                 if not done:
                     continue
-                rows[f"{name}, all seeds"] = rp.group_metrics(
-                    [records[c.name]["result"] for c in done])
+                rows[f"{name}, all seeds"] = rp.group_metrics(done)
                 seeds[f"{name}, all seeds"] = len(done)
-                best = self._best(groups[label], records)
-                if best is not None and best < len(cells) and cells[best].name in records:
-                    rows[f"{name}, best seed ({best})"] = _episode_cis(
-                        records[cells[best].name]["result"])
-                    seeds[f"{name}, best seed ({best})"] = 1
-                    data["best_seed"][label] = best
+                per_seed[name] = [rp.score(r, "return") for r in done]
+            planners = {}
             for (kind, shielded, sc), cell in base.items():
                 if sc == scene and cell.name in records:
-                    rows[BASELINE_LABELS[(kind, shielded)]] = _episode_cis(
-                        records[cell.name]["result"])
-                    seeds[BASELINE_LABELS[(kind, shielded)]] = "-"
-            bars[scene] = {k: v for k, v in rows.items() if "best seed" not in k}
-            md += [f"### {scene}\n", rp.metrics_table(rows, seeds), ""]
+                    label = BASELINE_LABELS[(kind, shielded)]
+                    rows[label] = _episode_cis(rp.with_counts(records[cell.name]["result"], n))
+                    seeds[label] = "-"
+                    planners[label] = rp.score(records[cell.name]["result"], "return")
+            bars[scene] = rows
+            diffs = _differences(per_seed, planners)
+            md += [f"### {scene}\n", rp.metrics_table(rows, seeds), "",
+                   _differences_table(diffs), ""]
             data["scenes"][scene] = rows
+            data["differences"][scene] = diffs
         md.insert(0, f"Mean action, {ctx.episodes} episodes per policy on the scenarios of "
                      f"evaluation key {EVAL_SEED}. 'all seeds': mean and 95% t-interval over "
-                     "training seeds; a single policy (best seed, planners): 95% interval "
-                     "over episodes. Every policy was trained on UAV-v0 with "
-                     f"{num_agents(ctx.base())} UAVs.\n")
+                     "training seeds; a planner: 95% interval over episodes. Rates are UAVs "
+                     "(of the flights flown, pooled over seeds) with exact 95% intervals and "
+                     "their counts. Every policy was trained on UAV-v0 with "
+                     f"{num_agents(ctx.base())} UAVs. Below each table: each policy's return "
+                     "minus each planner's on the same scenarios, one difference per training "
+                     "seed, with its 95% t-interval over seeds; 'level' where the interval "
+                     "holds 0. (No best-seed rows: a seed chosen on the reporting scenarios "
+                     "would be reported on the data that chose it.)\n")
         rp.plot_bars(bars, [("return", "return"), ("success_rate", "UAVs at target"),
                             ("crash_rate", "UAVs crashed"), ("coverage", "ground covered")],
                      ctx.report_dir / "test-stage.png", "Test stage: all policies, all scenes")
+        groups = self.policy_groups(ctx, records)
         every = [*base.values(), *(c for cells in groups.values() for c in cells),
                  *(f for cells in fly.values() for f in cells)]
         gone = missing(records, every)
@@ -116,13 +125,30 @@ class TestStage(Experiment):
         data.update(missing=gone, figures=["test-stage.png"], pso=asdict(ctx.pso_config()))
         return "\n".join(md), data
 
-    @staticmethod
-    def _best(cells, records) -> int | None:
-        """Index of the training cell with the highest evaluation return (all must exist)."""
-        if missing(records, cells):
-            return None
-        returns = [rp.score(records[c.name]["result"]["eval"], "return") for c in cells]
-        return max(range(len(cells)), key=returns.__getitem__)
+
+def _differences(per_seed: dict[str, list[float]], planners: dict[str, float]) -> dict:
+    """{policy: {planner: mean_ci over seeds of (seed's return - planner's) and its verdict}}:
+    each seed and the planner flew the same scenarios, so each difference is paired by
+    scenario; random actions are left out."""
+    out = {}
+    for name, returns in per_seed.items():
+        out[name] = {}
+        for planner, value in planners.items():
+            if planner != "random":
+                d = rp.over_seeds([r - value for r in returns])
+                out[name][planner] = {**d, "verdict": verdict(d, "higher", "lower", "level")}
+    return out
+
+
+def _differences_table(diffs: dict) -> str:
+    planners = list(dict.fromkeys(p for d in diffs.values() for p in d))
+    lines = ["| return minus | " + " | ".join(planners) + " |",
+             "|---|" + "---|" * len(planners)]
+    for name, d in diffs.items():
+        lines.append(f"| {name} | " + " | ".join(
+            f"{rp.fmt(d[p], '+.3f')} {d[p]['verdict']}" if p in d else "-" for p in planners)
+            + " |")
+    return "\n".join(lines)
 
 
 def _episode_cis(summary: dict) -> dict:
