@@ -32,6 +32,7 @@ from jaxuav.experiments.ctde import CTDEvsIndependent
 from jaxuav.experiments.experiment import Experiment, missing
 from jaxuav.experiments.grid import Cell
 from jaxuav.registry import make_from, make_env
+from jaxuav.stats import verdict
 
 QUALITY = (("return", "return", "+.3f"), ("success_rate", "at target", ".1%"),
            ("crash_rate", "crashed", ".2%"), ("coverage", "coverage", ".1%"))
@@ -110,8 +111,10 @@ class PlanningSpeed(Experiment):
 
     def cells(self, ctx, records):
         out = []
-        for part in self.parts(ctx).values():
-            out += [part["trained"], part["pso_quality"], part["pso_latency"]]
+        ctde = CTDEvsIndependent().groups(ctx)
+        for n, part in self.parts(ctx).items():
+            # Every CTDE seed (ctde-vs-independent's cells) for the quality over seeds.
+            out += [*ctde[(n, "centralised")], part["pso_quality"], part["pso_latency"]]
             if part["trained"].name in records:
                 out += [part["policy_latency"], part["filtered_quality"]]
         return out
@@ -151,16 +154,52 @@ class PlanningSpeed(Experiment):
                             f"{calls:.0f} | {episode_s:.3f} | {qual} |")
         every = [c for part in self.parts(ctx).values() for c in part.values()]
         gone = missing(records, every)
+        seeds_md, data["over_seeds"] = self._over_seeds(ctx, records, data["rows"])
         md = [f"PSO: {pso.num_particles} particles, {pso.iterations} iterations, horizon "
               f"{pso.horizon} steps in {pso.knots} knots, re-plan every {pso.replan_every} "
               f"steps. Quality: {ctx.episodes} episodes on UAV-v0 with N UAVs (95% interval "
-              "over episodes).\n", *rows]
+              "over episodes).\n", *rows, "", seeds_md]
         if gone:
             md += ["", f"Missing cells ({len(gone)}): {', '.join(gone)}"]
         data["missing"] = gone
         self._figure(ctx, data["rows"])
         data["figures"] = ["planning-speed.png"]
         return "\n".join(md), data
+
+    @staticmethod
+    def _over_seeds(ctx, records, timed: list[dict]) -> tuple[str, dict]:
+        """The bare policy's quality over every CTDE seed against PSO's, paired by scenario
+        (each seed's mean return minus PSO's on the same scenarios, t over seeds), and the
+        headline ratio: PSO's planning time per decision (a plan's median over the steps it
+        covers) over the policy's decision median."""
+        pso = ctx.pso_config()
+        ctde = CTDEvsIndependent().groups(ctx)
+        lines = ["| UAVs | seeds | MAPPO return, all seeds | PSO return | MAPPO minus PSO, "
+                 "paired | verdict | MAPPO crashed (all seeds) | PSO crashed | PSO time per "
+                 "decision / policy's |", "|---|---|---|---|---|---|---|---|---|"]
+        out = {}
+        for n, part in PlanningSpeed().parts(ctx).items():
+            done = [records[c.name]["result"]["eval"] for c in ctde[(n, "centralised")]
+                    if c.name in records]
+            pso_q = records.get(part["pso_quality"].name, {}).get("result")
+            if not done or pso_q is None:
+                continue
+            done = [rp.with_counts(e, n) for e in done]
+            pso_q = rp.with_counts(pso_q, n)
+            d = rp.over_seeds([rp.score(e, "return") - rp.score(pso_q, "return")
+                               for e in done])
+            t = {r["planner"]: r["median_us"] for r in timed if r["num_uavs"] == n}
+            ratio = (t["PSO re-plan"] / pso.replan_every / t["MAPPO policy"]
+                     if {"PSO re-plan", "MAPPO policy"} <= set(t) else float("nan"))
+            group = rp.group_metrics(done)
+            out[n] = {"seeds": len(done), "policy": group, "pso": pso_q, "difference": d,
+                      "verdict": verdict(d, "MAPPO higher", "PSO higher", "level"),
+                      "per_decision_ratio": ratio}
+            lines.append(f"| {n} | {len(done)} | {rp.fmt(group['return'], '+.3f')} | "
+                         f"{rp.fmt(pso_q['return'], '+.3f')} | {rp.fmt(d, '+.3f')} | "
+                         f"{out[n]['verdict']} | {rp.fmt(group['crash_rate'], '.2%')} | "
+                         f"{rp.fmt(pso_q['crash_rate'], '.2%')} | {ratio:.1f}x |")
+        return "\n".join(lines), out
 
     @staticmethod
     def _figure(ctx, rows):
