@@ -12,7 +12,7 @@ import pytest
 from jaxuav import config as jconfig
 from jaxuav.experiments import EXPERIMENTS
 from jaxuav.experiments.__main__ import main
-from jaxuav.experiments.cells import current_spec, train_cell
+from jaxuav.experiments.cells import current_spec, num_agents, scene_overrides, train_cell
 from jaxuav.experiments.grid import Cell, GridError, Store, run_all
 from jaxuav.host.session import run
 
@@ -74,11 +74,23 @@ def test_quick_tables_hold_every_promised_row(quick):
     stage = json.loads((quick / "test-stage" / "results.json").read_text())
     for scene, rows in stage["scenes"].items():
         assert {"reference controller", "particle swarm (PSO)", "random"} <= set(rows), scene
-        assert any(k.startswith("MAPPO") and "best seed" in k for k in rows), scene
+        assert not any("best seed" in k for k in rows), scene  # chosen on reporting data
+        crashed = rows["MAPPO (CTDE, LSTM in both), all seeds"]["crash_rate"]
+        uavs = num_agents(jconfig.override(jconfig.load("smoke"), scene_overrides(scene)))
+        assert crashed["trials"] == 2 * 16 * uavs  # both seeds' flights, pooled
+        paired = stage["differences"][scene]["MAPPO (CTDE, LSTM in both)"]
+        assert set(paired) == {"reference controller", "reference + safety filter",
+                               "particle swarm (PSO)"}
+        assert all(d["n"] == 2 and d["verdict"] in ("higher", "lower", "level")
+                   for d in paired.values())
     speed = json.loads((quick / "planning-speed" / "results.json").read_text())
     assert {(r["num_uavs"], r["planner"]) for r in speed["rows"]} == {
         (n, p) for n in (2, 4) for p in ("MAPPO policy", "MAPPO policy + filter",
                                                 "PSO re-plan")}
+    for n in ("2", "4"):  # quality over every CTDE seed, paired with PSO's
+        seeds = speed["over_seeds"][n]
+        assert seeds["seeds"] == 2 and seeds["difference"]["n"] == 2
+        assert seeds["per_decision_ratio"] > 0
 
 
 @pytest.mark.slow
