@@ -40,7 +40,9 @@ class CTDEvsIndependent(Experiment):
 
     def report(self, ctx, records):
         groups = self.groups(ctx)
-        evals = {g: [r["eval"] for r in results_of(records, c)] for g, c in groups.items()}
+        # A group's rates: its seeds' UAV flights pooled, as counts with exact intervals.
+        evals = {g: [rp.with_counts(r["eval"], g[0]) for r in results_of(records, c)]
+                 for g, c in groups.items()}
         metrics = {g: rp.group_metrics(e) for g, e in evals.items() if e}
         rows = {f"{n} UAVs, {CRITICS[c]}": metrics[(n, c)] for n, c in groups
                 if (n, c) in metrics}
@@ -73,7 +75,8 @@ class CTDEvsIndependent(Experiment):
         every = [c for cells in groups.values() for c in cells] + list(checks.values())
         self._figure(ctx, groups, records)
         md = [f"Final metrics (mean action, {ctx.episodes} evaluation episodes per seed; mean "
-              f"and 95% t-interval over training seeds; {ctx.steps:,} env steps per seed)\n",
+              f"and 95% t-interval over training seeds; rates: the seeds' UAV flights pooled, "
+              f"with exact 95% intervals and counts; {ctx.steps:,} env steps per seed)\n",
               rp.metrics_table(rows, seeds, "UAVs, critic"), "",
               "CTDE minus independent (Welch 95% interval over seeds)\n",
               "| UAVs | return | at target | verdict |", "|---|---|---|---|"]

@@ -15,7 +15,7 @@ import numpy as np
 
 from jaxuav.experiments import report as rp
 from jaxuav.stats import verdict, welch
-from jaxuav.experiments.cells import scene_overrides
+from jaxuav.experiments.cells import num_agents, scene_overrides
 from jaxuav.experiments.experiment import Context, Experiment, missing, results_of
 
 PLACEMENTS = ("none", "actor", "critic", "both")
@@ -63,7 +63,10 @@ class RNNPlacement(Experiment):
 
     def report(self, ctx, records):
         groups = {**self.lstm_groups(ctx), **self.gru_groups(ctx, records)}
-        evals = {g: [r["eval"] for r in results_of(records, c)] for g, c in groups.items()}
+        # A group's rates: its seeds' UAV flights pooled, as counts with exact intervals.
+        n = num_agents(ctx.base())
+        evals = {g: [rp.with_counts(r["eval"], n) for r in results_of(records, c)]
+                 for g, c in groups.items()}
 
         def scores(g, key="return"):
             return [rp.score(e, key) for e in evals.get(g, [])]
@@ -80,7 +83,9 @@ class RNNPlacement(Experiment):
             if best:
                 answers[f"gru-{best} - {best}"] = welch(scores((sensing, f"gru-{best}")),
                                                           scores((sensing, best)))
-            md += [f"### {sensing} sensing\n", rp.metrics_table(rows, seeds, "RNN placement"),
+            md += [f"### {sensing} sensing\n", "Mean and 95% t-interval over training seeds; "
+                   "rates: the seeds' UAV flights pooled, with exact 95% intervals and counts.\n",
+                   rp.metrics_table(rows, seeds, "RNN placement"),
                    "", "| difference in return (Welch 95%) | value | verdict |",
                    "|---|---|---|"]
             md += [f"| {k} | {rp.fmt(d, '+.3f')} | "
