@@ -166,8 +166,7 @@ class PlanningSpeed(Experiment):
         data["figures"] = ["planning-speed.png"]
         return "\n".join(md), data
 
-    @staticmethod
-    def _over_seeds(ctx, records, timed: list[dict]) -> tuple[str, dict]:
+    def _over_seeds(self, ctx, records, timed: list[dict]) -> tuple[str, dict]:
         """The bare policy's quality over every CTDE seed against PSO's, paired by scenario
         (each seed's mean return minus PSO's on the same scenarios, t over seeds), and the
         headline ratio: PSO's planning time per decision (a plan's median over the steps it
@@ -178,7 +177,7 @@ class PlanningSpeed(Experiment):
                  "paired | verdict | MAPPO crashed (all seeds) | PSO crashed | PSO time per "
                  "decision / policy's |", "|---|---|---|---|---|---|---|---|---|"]
         out = {}
-        for n, part in PlanningSpeed().parts(ctx).items():
+        for n, part in self.parts(ctx).items():
             done = [records[c.name]["result"]["eval"] for c in ctde[(n, "centralised")]
                     if c.name in records]
             pso_q = records.get(part["pso_quality"].name, {}).get("result")
