@@ -10,6 +10,8 @@ Which to use where:
     differences, Student-t) and, for counts of rare events, `paired_counts` (exact sign test
     over the scenarios where the two differ: McNemar's test where each scenario holds one
     trial);
+  - two rates of events from different flights (e.g. pooled over seeds against a planner's):
+    `compare_rates`, Fisher's exact test;
   - two groups of independent seeds: `welch`;
   - several comparisons of one family (e.g. one per team size): `holm` adjusts their p-values.
 A "level" verdict needs a paired interval that contains zero (`verdict`).
@@ -93,6 +95,17 @@ def paired_counts(a: Counts, b: Counts) -> dict:
 
     return {"a_more": a_more, "b_more": b_more, "p": p("two-sided"), "p_a_fewer": p("less"),
             "p_a_more": p("greater")}
+
+
+def compare_rates(a: dict, b: dict) -> dict:
+    """Fisher's exact test of two rates (`rate` dicts) from independent trials: "p" (two-sided),
+    "p_a_fewer" and "p_a_more" (one-sided: a's rate is below / above b's). It treats every
+    trial as independent; where trials share scenarios, `paired_counts` is the sharper test."""
+    table = [[a["events"], a["trials"] - a["events"]], [b["events"], b["trials"] - b["events"]]]
+    def p(alternative):
+        return float(stats.fisher_exact(table, alternative=alternative).pvalue)
+
+    return {"p": p("two-sided"), "p_a_fewer": p("less"), "p_a_more": p("greater")}
 
 
 def welch(a, b) -> dict | None:

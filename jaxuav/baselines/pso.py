@@ -54,7 +54,7 @@ holds zero acceleration until the next one.
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable, NamedTuple
 
 import jax
@@ -62,6 +62,9 @@ import jax.numpy as jnp
 from jax.tree_util import Partial
 
 from jaxuav.envs.uav.types import EnvParams, EnvState
+
+
+TUNED_UAVS = 4  # the team size PSOConfig's defaults were tuned at
 
 
 @dataclass(frozen=True)
@@ -113,6 +116,15 @@ class PSOConfig:
             problems.append(f"random_fraction must be in [0, 1], got {self.random_fraction}")
         if problems:
             raise ValueError("PSOConfig: " + "; ".join(problems))
+
+    def for_team(self, num_uavs: int) -> "PSOConfig":
+        """These settings with the swarm scaled to a team of num_uavs UAVs. A plan has
+        num_uavs x knots x 3 dimensions; the defaults were tuned at TUNED_UAVS (24 particles
+        for 24 dimensions), and the swarm keeps that many particles per UAV (6 by default), so
+        a plan's cost grows in proportion to the team (and each model step's with it);
+        iterations, horizon and re-planning stay."""
+        return replace(self, num_particles=max(2, round(self.num_particles * num_uavs
+                                                         / TUNED_UAVS)))
 
     @property
     def num_random(self) -> int:

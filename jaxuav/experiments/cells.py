@@ -26,6 +26,9 @@ from jaxuav.host.session import run
 from jaxuav.policy import Policy
 
 EVAL_SEED = 1000
+# The key of the scenarios a choice (e.g. rnn-placement's best LSTM placement) is made on:
+# disjoint from the reported ones, so no choice is reported on the data that made it.
+SELECTION_SEED = 2000
 POLICY_FILE = "policy.msgpack"  # a training cell's final policy, beside its record
 CURVE_KEYS = ("return", "success_rate", "crash_rate", "coverage", "episode_length")
 
@@ -126,14 +129,33 @@ def num_agents(config: jconfig.Config) -> int:
 COMPILED = CompileCache()
 
 
-def fly_cell(trained: Cell, scene: str, shielded: bool, episodes: int) -> Cell:
+def fly_cell(trained: Cell, scene: str, shielded: bool, episodes: int,
+             paired: int | None = None, eval_seed: int = EVAL_SEED) -> Cell:
     """Fly the frozen policy of training cell `trained` on `scene` (through the safety filter
-    if `shielded`); its result is the evaluation summary."""
+    if `shielded`); its result is the evaluation summary. paired: a smaller number of
+    episodes flown too by the cells this one is compared with (see `paired_spec`);
+    eval_seed: the key of the scenarios (SELECTION_SEED for a cell a choice is made on)."""
     spec = {"kind": "fly", "policy": trained.name, "policy_config": trained.spec["config"],
             "scene": scene, "shielded": shielded, "episodes": episodes,
-            "eval_seed": EVAL_SEED}
-    return Cell(f"fly-{trained.name}-on-{scene}{'-filtered' if shielded else ''}", spec,
-                _fly, 0.02 * episodes / 1000)
+            "eval_seed": eval_seed, **paired_spec(episodes, paired)}
+    name = f"fly-{trained.name}-on-{scene}{'-filtered' if shielded else ''}"
+    return Cell(name + _episodes_tag(spec), spec, _fly, 0.02 * episodes / 1000)
+
+
+def paired_spec(episodes: int, paired: int | None) -> dict:
+    """The spec entry of a cell that flies more episodes than the cells it is compared with:
+    episode i of key EVAL_SEED is the same scenario whatever the number flown (the keys of
+    `jax.random.split` do not depend on how many are drawn), so the summary also records the
+    mean return of the first `paired` episodes, the ones every compared cell flew."""
+    return {"paired_episodes": paired} if paired is not None and paired != episodes else {}
+
+
+def _episodes_tag(spec: dict) -> str:
+    """A cell on other scenarios than the common ones (another key, or more episodes) says
+    which in its name (its spec differs from the common cell's)."""
+    key = spec["eval_seed"] != EVAL_SEED
+    return (f"-key{spec['eval_seed']}" if key else "") + (
+        f"-{spec['episodes']}ep" if key or "paired_episodes" in spec else "")
 
 
 def frozen_policy(trained_dir: Path) -> Policy:
@@ -152,21 +174,22 @@ def _read_policy(path: Path, mtime_ns: int, size: int) -> Policy:
 def _fly(spec: dict, cell_dir: Path) -> dict:
     policy = frozen_policy(cell_dir.parent / spec["policy"])
     return fly_policy(policy, spec["scene"], spec["episodes"], spec["eval_seed"],
-                      spec["shielded"])
+                      spec["shielded"], spec.get("paired_episodes"))
 
 
 def baseline_cell(kind: str, base: jconfig.Config, scene: str, episodes: int,
-                  shielded: bool = False, pso_config=None) -> Cell:
+                  shielded: bool = False, pso_config=None, paired: int | None = None) -> Cell:
     """Fly a non-learning planner (reference, pso, random) on `scene` with the team size and
-    episode length of `base`; its result is the evaluation summary."""
+    episode length of `base`; its result is the evaluation summary (paired: as `fly_cell`)."""
     config = jconfig.override(base, scene_overrides(scene) + _keep_size(base))
     spec = {"kind": "baseline", "planner": kind, "config": config.to_dict(), "scene": scene,
             "shielded": shielded, "episodes": episodes, "eval_seed": EVAL_SEED,
-            **({"pso": asdict(pso_config)} if kind == "pso" else {})}
+            **({"pso": asdict(pso_config)} if kind == "pso" else {}),
+            **paired_spec(episodes, paired)}
     n = num_agents(config)
     cost = (0.5 * n / 4 if kind == "pso" else 0.02) * episodes / 1000
-    return Cell(f"{kind}{'-filtered' if shielded else ''}-on-{scene}-n{n}", spec, _baseline,
-                cost)
+    return Cell(f"{kind}{'-filtered' if shielded else ''}-on-{scene}-n{n}{_episodes_tag(spec)}",
+                spec, _baseline, cost)
 
 
 def _baseline(spec: dict, cell_dir: Path) -> dict:
@@ -177,7 +200,7 @@ def _baseline(spec: dict, cell_dir: Path) -> dict:
 
         pso = PSOConfig(**spec["pso"])
     return fly_baseline(spec["planner"], config, spec["episodes"], spec["eval_seed"],
-                        spec["shielded"], pso)
+                        spec["shielded"], pso, spec.get("paired_episodes"))
 
 
 def scene_overrides(scene: str) -> list[str]:
@@ -190,9 +213,10 @@ def scene_overrides(scene: str) -> list[str]:
 
 
 def fly_policy(policy: Policy, scene: str | None, episodes: int, eval_seed: int,
-               shielded: bool) -> dict:
+               shielded: bool, paired: int | None = None) -> dict:
     """Summary (means and CIs over episodes) of the policy's mean action on `scene` (None:
-    the scene it was trained on), bare or through the safety filter."""
+    the scene it was trained on), bare or through the safety filter; with `paired`, also
+    "paired_return" (see `with_paired_return`)."""
     config = policy.config if scene is None else jconfig.override(
         policy.config, scene_overrides(scene) + _keep_size(policy.config))
     env, params = registry.make_from(config.env)
@@ -201,7 +225,25 @@ def fly_policy(policy: Policy, scene: str | None, episodes: int, eval_seed: int,
     flown = policy.shielded_env(env) if shielded else env
     stats = rollout_stats(flown, policy.rollout_fn(True, omega), jax.random.key(eval_seed),
                           episodes, params, init_carry=policy.init_hidden(env.num_agents))
-    return summarise(stats, flown, params, registry.spec(config.env.id).report)
+    summary = summarise(stats, flown, params, registry.spec(config.env.id).report)
+    return with_paired_return(summary, stats, paired)
+
+
+def with_paired_return(summary: dict, stats: dict, paired: int | None) -> dict:
+    """The summary with "paired_return": {"mean", "episodes"}, the mean return of the first
+    `paired` episodes (None: the summary as it is)."""
+    if paired is None:
+        return summary
+    return {**summary, "paired_return": {"mean": float(np.mean(stats["return"][:paired])),
+                                         "episodes": int(paired)}}
+
+
+def paired_return(summary: dict) -> tuple[float, int]:
+    """(mean return, episodes) on the episodes a cell shares with the cells it is compared
+    with: its "paired_return", or its whole return where it flew only those."""
+    if "paired_return" in summary:
+        return summary["paired_return"]["mean"], summary["paired_return"]["episodes"]
+    return float(summary["return"]["mean"]), int(summary["episodes"])
 
 
 def _keep_size(config: jconfig.Config) -> list[str]:
@@ -210,12 +252,15 @@ def _keep_size(config: jconfig.Config) -> list[str]:
 
 
 def fly_baseline(kind: str, config: jconfig.Config, episodes: int, eval_seed: int,
-                 shielded: bool = False, pso_config=None) -> dict:
+                 shielded: bool = False, pso_config=None, paired: int | None = None) -> dict:
     """Summary of a non-learning planner (reference, pso, random) flying `config`'s env, the
     reference and pso optionally through the safety filter (with the config's filter
-    settings; pso plans on the bare env's state and its actions are filtered)."""
-    return summarise(*planner_stats(kind, config, episodes, eval_seed, shielded, pso_config),
-                     registry.spec(config.env.id).report)
+    settings; pso plans on the bare env's state and its actions are filtered); paired: as
+    `fly_policy`."""
+    stats, flown, params = planner_stats(kind, config, episodes, eval_seed, shielded,
+                                         pso_config)
+    return with_paired_return(summarise(stats, flown, params,
+                                        registry.spec(config.env.id).report), stats, paired)
 
 
 def planner_stats(kind: str, config: jconfig.Config, episodes: int, eval_seed: int,

@@ -71,13 +71,15 @@ class Context:
             self._memo[key] = train_cell(self.base(), overrides, seed, self.episodes)
         return self._memo[key]
 
-    def pso_config(self):
-        """The particle-swarm planner's settings (a smaller swarm with --quick)."""
+    def pso_config(self, num_uavs: int):
+        """The particle-swarm planner's settings for a team of num_uavs (a smaller swarm with
+        --quick), its swarm scaled with the team (`PSOConfig.for_team`)."""
         from jaxuav.baselines.pso import PSOConfig
 
         if self.quick:
-            return PSOConfig(num_particles=8, iterations=2, horizon=8, knots=2, replan_every=4)
-        return PSOConfig()
+            return PSOConfig(num_particles=8, iterations=2, horizon=8, knots=2,
+                             replan_every=4).for_team(num_uavs)
+        return PSOConfig().for_team(num_uavs)
 
     def settings(self) -> dict:
         """What a results folder must agree on (--seeds may grow between invocations)."""

@@ -27,7 +27,8 @@ import numpy as np
 
 from jaxuav import config as jconfig
 from jaxuav.experiments import report as rp
-from jaxuav.experiments.cells import EVAL_SEED, baseline_cell, fly_cell, frozen_policy
+from jaxuav.experiments.cells import (EVAL_SEED, baseline_cell, fly_cell, frozen_policy,
+                                     num_agents)
 from jaxuav.experiments.ctde import CTDEvsIndependent
 from jaxuav.experiments.experiment import Experiment, missing
 from jaxuav.experiments.grid import Cell
@@ -91,7 +92,7 @@ class PlanningSpeed(Experiment):
         for n in ctx.counts:
             trained = ctde[(n, "centralised")][0]
             config = jconfig.override(ctx.base(), [f"env.num_uavs={n}"])
-            pso = ctx.pso_config()
+            pso = ctx.pso_config(n)
             out[n] = {
                 "trained": trained,
                 "policy_latency": Cell(
@@ -117,11 +118,19 @@ class PlanningSpeed(Experiment):
             out += [*ctde[(n, "centralised")], part["pso_quality"], part["pso_latency"]]
             if part["trained"].name in records:
                 out += [part["policy_latency"], part["filtered_quality"]]
+            out += [f for f in self.filtered_seeds(ctx, n) if f.spec["policy"] in records]
         return out
 
+    @staticmethod
+    def filtered_seeds(ctx, n: int) -> list[Cell]:
+        """Every CTDE seed at n UAVs flown through the safety filter (seed 0's is
+        `filtered_quality`), for the filtered quality over seeds."""
+        return [fly_cell(c, "UAV-v0", True, ctx.episodes)
+                for c in CTDEvsIndependent().groups(ctx)[(n, "centralised")]]
+
     def report(self, ctx, records):
-        pso = ctx.pso_config()
-        rows, data = [], {"rows": [], "pso": asdict(pso)}
+        pso = ctx.pso_config(num_agents(ctx.base()))  # the settings shared by every team
+        rows, data = [], {"rows": [], "pso": {n: asdict(ctx.pso_config(n)) for n in ctx.counts}}
         head = ("| UAVs | planner | compile s | decision median ms | p99 ms | calls per "
                 "episode | episode planning s | " + " | ".join(t for _, t, _ in QUALITY) + " |")
         rows += [head, "|" + "---|" * (7 + len(QUALITY))]
@@ -129,6 +138,8 @@ class PlanningSpeed(Experiment):
             get = {k: records[c.name]["result"] for k, c in part.items() if c.name in records}
             quality = {"policy": get.get("trained", {}).get("eval"),
                        "filtered": get.get("filtered_quality"), "pso": get.get("pso_quality")}
+            # Rates as counts with exact intervals (records older than counts hold means).
+            quality = {k: rp.with_counts(q, n) if q else q for k, q in quality.items()}
             length = {k: rp.score(q, "episode_length") if q else float("nan")
                       for k, q in quality.items()}
             timed = []
@@ -155,7 +166,9 @@ class PlanningSpeed(Experiment):
         every = [c for part in self.parts(ctx).values() for c in part.values()]
         gone = missing(records, every)
         seeds_md, data["over_seeds"] = self._over_seeds(ctx, records, data["rows"])
-        md = [f"PSO: {pso.num_particles} particles, {pso.iterations} iterations, horizon "
+        md = [f"PSO: {pso.num_particles // num_agents(ctx.base())} particles per UAV "
+              f"({', '.join(str(ctx.pso_config(n).num_particles) for n in ctx.counts)} at "
+              f"{', '.join(map(str, ctx.counts))} UAVs), {pso.iterations} iterations, horizon "
               f"{pso.horizon} steps in {pso.knots} knots, re-plan every {pso.replan_every} "
               f"steps. Quality: {ctx.episodes} episodes on UAV-v0 with N UAVs (95% interval "
               "over episodes).\n", *rows, "", seeds_md]
@@ -167,37 +180,46 @@ class PlanningSpeed(Experiment):
         return "\n".join(md), data
 
     def _over_seeds(self, ctx, records, timed: list[dict]) -> tuple[str, dict]:
-        """The bare policy's quality over every CTDE seed against PSO's, paired by scenario
-        (each seed's mean return minus PSO's on the same scenarios, t over seeds), and the
-        headline ratio: PSO's planning time per decision (a plan's median over the steps it
-        covers) over the policy's decision median."""
-        pso = ctx.pso_config()
+        """The policy's quality over every CTDE seed, bare and through the filter, against
+        PSO's, paired by scenario (each seed's mean return minus PSO's on the same scenarios,
+        t over seeds), and the headline ratio: PSO's planning time per decision (a plan's
+        median over the steps it covers) over the policy's decision median (bare and
+        filtered)."""
+        pso = ctx.pso_config(num_agents(ctx.base()))  # replan_every: the same for every team
         ctde = CTDEvsIndependent().groups(ctx)
-        lines = ["| UAVs | seeds | MAPPO return, all seeds | PSO return | MAPPO minus PSO, "
-                 "paired | verdict | MAPPO crashed (all seeds) | PSO crashed | PSO time per "
-                 "decision / policy's |", "|---|---|---|---|---|---|---|---|---|"]
+        lines = ["| UAVs | policy | seeds | return, all seeds | PSO return | minus PSO, "
+                 "paired | verdict | crashed (all seeds) | PSO crashed | PSO time per "
+                 "decision / policy's |", "|---|---|---|---|---|---|---|---|---|---|"]
         out = {}
         for n, part in self.parts(ctx).items():
-            done = [records[c.name]["result"]["eval"] for c in ctde[(n, "centralised")]
-                    if c.name in records]
             pso_q = records.get(part["pso_quality"].name, {}).get("result")
-            if not done or pso_q is None:
+            if pso_q is None:
                 continue
-            done = [rp.with_counts(e, n) for e in done]
             pso_q = rp.with_counts(pso_q, n)
-            d = rp.over_seeds([rp.score(e, "return") - rp.score(pso_q, "return")
-                               for e in done])
             t = {r["planner"]: r["median_us"] for r in timed if r["num_uavs"] == n}
-            ratio = (t["PSO re-plan"] / pso.replan_every / t["MAPPO policy"]
-                     if {"PSO re-plan", "MAPPO policy"} <= set(t) else float("nan"))
-            group = rp.group_metrics(done)
-            out[n] = {"seeds": len(done), "policy": group, "pso": pso_q, "difference": d,
-                      "verdict": verdict(d, "MAPPO higher", "PSO higher", "level"),
-                      "per_decision_ratio": ratio}
-            lines.append(f"| {n} | {len(done)} | {rp.fmt(group['return'], '+.3f')} | "
-                         f"{rp.fmt(pso_q['return'], '+.3f')} | {rp.fmt(d, '+.3f')} | "
-                         f"{out[n]['verdict']} | {rp.fmt(group['crash_rate'], '.2%')} | "
-                         f"{rp.fmt(pso_q['crash_rate'], '.2%')} | {ratio:.1f}x |")
+            groups = {"MAPPO policy": [records[c.name]["result"]["eval"]
+                                       for c in ctde[(n, "centralised")] if c.name in records],
+                      "MAPPO policy + filter": [records[c.name]["result"]
+                                                for c in self.filtered_seeds(ctx, n)
+                                                if c.name in records]}
+            for label, done in groups.items():
+                if not done:
+                    continue
+                done = [rp.with_counts(e, n) for e in done]
+                d = rp.over_seeds([rp.score(e, "return") - rp.score(pso_q, "return")
+                                   for e in done])
+                ratio = (t["PSO re-plan"] / pso.replan_every / t[label]
+                         if {"PSO re-plan", label} <= set(t) else float("nan"))
+                group = rp.group_metrics(done)
+                row = {"seeds": len(done), "policy": group, "pso": pso_q, "difference": d,
+                       "verdict": verdict(d, "MAPPO higher", "PSO higher", "level"),
+                       "per_decision_ratio": ratio}
+                out.setdefault(n, {})[label] = row
+                lines.append(f"| {n} | {label.removeprefix('MAPPO ')} | {len(done)} | "
+                             f"{rp.fmt(group['return'], '+.3f')} | "
+                             f"{rp.fmt(pso_q['return'], '+.3f')} | {rp.fmt(d, '+.3f')} | "
+                             f"{row['verdict']} | {rp.fmt(group['crash_rate'], '.2%')} | "
+                             f"{rp.fmt(pso_q['crash_rate'], '.2%')} | {ratio:.1f}x |")
         return "\n".join(lines), out
 
     @staticmethod

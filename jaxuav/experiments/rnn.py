@@ -1,8 +1,8 @@
 """rnn-placement (paper Fig. 6): where the recurrent layers go, with full and reduced sensing.
 
-rnn = none | actor | critic | both with LSTM cells, and GRU cells at the best LSTM placement
-(the highest mean evaluation return; its cells appear once every LSTM cell of that sensing is
-done), at 4 UAVs, at least 5 seeds each, under two observations:
+rnn = none | actor | critic | both with LSTM cells, and GRU cells at the best recurrent LSTM
+placement (the highest mean return on scenarios of the selection key, disjoint from the
+reported ones; its cells appear once every LSTM cell of that sensing is flown there), at 4 UAVs, at least 5 seeds each, under two observations:
   default  the default sensing (16 range rays, 50 m sensing radius);
   reduced  UAV-reduced-sensing-v0: no range rays and a 20 m sensing radius, so a UAV sees an
            obstacle or a neighbour only when close and must remember what it has passed.
@@ -15,11 +15,13 @@ import numpy as np
 
 from jaxuav.experiments import report as rp
 from jaxuav.stats import verdict, welch
-from jaxuav.experiments.cells import num_agents, scene_overrides
+from jaxuav.experiments.cells import (EVAL_SEED, SELECTION_SEED, fly_cell, num_agents,
+                                     scene_overrides)
 from jaxuav.experiments.experiment import Context, Experiment, missing, results_of
 
 PLACEMENTS = ("none", "actor", "critic", "both")
-SENSING = {"default": [], "reduced": scene_overrides("UAV-reduced-sensing-v0")}
+SCENES = {"default": "UAV-v0", "reduced": "UAV-reduced-sensing-v0"}
+SENSING = {"default": [], "reduced": scene_overrides(SCENES["reduced"])}
 MIN_SEEDS = 5
 
 
@@ -32,15 +34,28 @@ class RNNPlacement(Experiment):
                                for s in range(ctx.num_seeds(MIN_SEEDS))]
                 for sensing, extra in SENSING.items() for p in PLACEMENTS}
 
-    def best(self, ctx: Context, records: dict, sensing: str) -> str | None:
-        """The LSTM placement with the highest mean return, once all its cells are done."""
-        groups = self.lstm_groups(ctx)
-        if any(missing(records, groups[(sensing, p)]) for p in PLACEMENTS):
+    def selection_cells(self, ctx: Context) -> dict[tuple[str, str], list]:
+        """{(sensing, placement): fly cells} of every recurrent LSTM placement on half as
+        many scenarios of the selection key as are reported: the GRU placement is chosen on
+        these, never on the reported scenarios."""
+        return {(sensing, p): [fly_cell(c, SCENES[sensing], False, ctx.episodes // 2,
+                                        eval_seed=SELECTION_SEED) for c in cells]
+                for (sensing, p), cells in self.lstm_groups(ctx).items() if p != "none"}
+
+    def selection_returns(self, ctx: Context, records: dict, sensing: str) -> dict | None:
+        """{placement: mean over seeds of the selection cells' mean return}, once every
+        selection cell of the sensing is done (None before)."""
+        cells = {p: c for (s, p), c in self.selection_cells(ctx).items() if s == sensing}
+        if any(missing(records, c) for c in cells.values()):
             return None
-        means = {p: np.mean([rp.score(r["eval"], "return")
-                             for r in results_of(records, groups[(sensing, p)])])
-                 for p in PLACEMENTS if p != "none"}
-        return max(means, key=means.get)
+        return {p: float(np.mean([rp.score(r, "return") for r in results_of(records, c)]))
+                for p, c in cells.items()}
+
+    def best(self, ctx: Context, records: dict, sensing: str) -> str | None:
+        """The recurrent LSTM placement with the highest mean return on the selection
+        scenarios, once they are all flown."""
+        means = self.selection_returns(ctx, records, sensing)
+        return None if means is None else max(means, key=means.get)
 
     def gru_groups(self, ctx, records) -> dict[tuple[str, str], list]:
         out = {}
@@ -59,7 +74,9 @@ class RNNPlacement(Experiment):
         groups = {**self.lstm_groups(ctx), **self.gru_groups(ctx, records)}
         order = [cells[s] for s in range(max(map(len, groups.values())))
                  for cells in groups.values() if s < len(cells)]
-        return order + list(self.check_cells(ctx).values())
+        selecting = [f for cells in self.selection_cells(ctx).values() for f in cells
+                     if f.spec["policy"] in records]
+        return order + selecting + list(self.check_cells(ctx).values())
 
     def report(self, ctx, records):
         groups = {**self.lstm_groups(ctx), **self.gru_groups(ctx, records)}
@@ -91,8 +108,13 @@ class RNNPlacement(Experiment):
             md += [f"| {k} | {rp.fmt(d, '+.3f')} | "
                    f"{verdict(d, 'first better', 'second better')} |"
                    for k, d in answers.items()]
-            md.append(f"\nbest LSTM placement by mean return: {best or 'pending (cells missing)'}"
-                      "\n")
+            chosen = self.selection_returns(ctx, records, sensing)
+            md.append(f"\nbest recurrent LSTM placement, chosen on {ctx.episodes // 2} "
+                      f"scenarios of the selection key {SELECTION_SEED} per seed (disjoint from "
+                      f"the reported key {EVAL_SEED}): {best or 'pending (cells missing)'}"
+                      + (" (mean return " + ", ".join(f"{p} {v:+.3f}" for p, v in chosen.items())
+                         + ")" if chosen else "") + "\n")
+            data.setdefault("selection", {})[sensing] = chosen
             speed = self.convergence(groups, records, sensing)
             md += ["How fast each placement learns: the training return averaged over every "
                    "update (the area under the learning curve per env step; higher is "
@@ -120,7 +142,8 @@ class RNNPlacement(Experiment):
                     for c in (first, cell)]
             data["check"][p] = pair
             md.append(f"| {p} | {rp.pair(pair[0])} | {rp.pair(pair[1])} |")
-        every = [c for cells in groups.values() for c in cells] + list(checks.values())
+        every = [c for cells in groups.values() for c in cells] + list(checks.values()) + [
+            f for cells in self.selection_cells(ctx).values() for f in cells]
         gone = missing(records, every)
         if gone:
             md += ["", f"Missing cells ({len(gone)}): {', '.join(gone)}"]

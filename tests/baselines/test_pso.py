@@ -112,6 +112,16 @@ def test_config_is_checked():
         PSOConfig(horizon=8, knots=4, replan_every=9)
 
 
+def test_the_swarm_grows_with_the_team_and_nothing_else_changes():
+    # 6 particles per UAV, as tuned at 4 UAVs (24 for 24 plan dimensions); the rest stays.
+    tuned = PSOConfig()
+    assert tuned.for_team(4) == tuned
+    assert [tuned.for_team(n).num_particles for n in (1, 2, 6, 8)] == [6, 12, 36, 48]
+    assert tuned.for_team(8).iterations == tuned.iterations and \
+        tuned.for_team(8).horizon == tuned.horizon
+    assert PSOConfig(num_particles=2).for_team(1).num_particles == 2  # a swarm of 2 at least
+
+
 def test_pso_flies_through_the_safety_filter_planning_on_the_bare_state():
     from jaxuav import config as jconfig
     from jaxuav.experiments.cells import planner_stats

@@ -207,3 +207,17 @@ def test_a_wrong_simulator_choice_is_refused_before_anything_flies(run_dir, cli,
     r = cli("evaluate", run_dir, "--sim", "crazyflow")
     assert r.returncode == 2 and 'pip install "jaxuav[crazyflow]"' in r.stderr
     assert not (run_dir / "eval" / "crazyflow").exists()
+
+
+def test_the_first_episodes_of_a_key_are_the_same_scenarios_whatever_the_number_flown():
+    # What test-stage's paired differences rest on: cells that fly 3 and 8 episodes of one key
+    # share their first 3 scenarios, so "paired_return" of the 8 is the 3-episode return.
+    from jaxuav.experiments.cells import fly_baseline
+
+    config = load(CONFIGS / "smoke.toml")
+    few = fly_baseline("reference", config, 3, 1000)
+    many = fly_baseline("reference", config, 8, 1000, paired=3)
+    assert many["episodes"] == 8 and many["paired_return"]["episodes"] == 3
+    assert many["paired_return"]["mean"] == pytest.approx(few["return"]["mean"], abs=1e-5)
+    assert many["return"]["mean"] != pytest.approx(few["return"]["mean"], abs=1e-5)
+

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from scipy import stats as sp
 
-from jaxuav.stats import Counts, counts_of, holm, mean_ci, paired, paired_counts, rate, welch
+from jaxuav.stats import (Counts, compare_rates, counts_of, holm, mean_ci, paired, paired_counts,
+                          rate, welch)
 
 
 def test_a_rare_event_gets_an_exact_interval_inside_zero_one():
@@ -58,6 +59,18 @@ def test_the_sign_test_on_rare_paired_counts():
     # Where one crash of each lands in the same episode, that episode says nothing.
     both = Counts(np.array([1, 0, 0]), 4)
     assert paired_counts(both, both)["a_more"] == 0
+
+
+def test_fisher_on_two_rates_from_different_flights():
+    # The audit's cases: 1 of 4,000 against 2 of 4,000 is nowhere near a difference; 1 of
+    # 8,000 against 6 of 8,000 is not shown either (two-sided p = 0.125).
+    assert compare_rates(rate(1, 4000), rate(2, 4000))["p"] == pytest.approx(1.0)
+    t = compare_rates(rate(1, 8000), rate(6, 8000))
+    assert t["p"] == pytest.approx(0.125, abs=0.001)
+    assert t["p_a_fewer"] == pytest.approx(t["p"] / 2, rel=0.01) and t["p_a_more"] > 0.99
+    # 0 of 40,000 against 30 of 40,000: fewer, clearly, and one-sided in the right direction.
+    clear = compare_rates(rate(0, 40000), rate(30, 40000))
+    assert clear["p_a_fewer"] < 1e-6 and clear["p_a_more"] == pytest.approx(1.0)
 
 
 def test_welch_matches_its_formula_and_needs_two_of_each():

@@ -66,6 +66,8 @@ def test_quick_tables_hold_every_promised_row(quick):
     for sensing in ("default", "reduced"):
         best = rnn["best_lstm_placement"][sensing]
         assert best in ("actor", "critic", "both")
+        chosen = rnn["selection"][sensing]  # on the selection key's scenarios, not the reported
+        assert set(chosen) == {"actor", "critic", "both"} and max(chosen, key=chosen.get) == best
         assert set(rnn["tables"][sensing]) == {"no RNN", "LSTM in actor", "LSTM in critic",
                                                "LSTM in both", f"GRU in {best}"}
         speed = rnn["convergence"][sensing]  # how fast each placement learns
@@ -75,9 +77,14 @@ def test_quick_tables_hold_every_promised_row(quick):
     for scene, rows in stage["scenes"].items():
         assert {"reference controller", "particle swarm (PSO)", "random"} <= set(rows), scene
         assert not any("best seed" in k for k in rows), scene  # chosen on reporting data
+        assert f"GRU in {rnn['best_lstm_placement']['default']}, all seeds" in rows, scene
         crashed = rows["MAPPO (CTDE, LSTM in both), all seeds"]["crash_rate"]
         uavs = num_agents(jconfig.override(jconfig.load("smoke"), scene_overrides(scene)))
-        assert crashed["trials"] == 2 * 16 * uavs  # both seeds' flights, pooled
+        assert crashed["trials"] == 2 * 32 * uavs  # both seeds' 32 episodes each, pooled
+        reference = rows["reference controller"]["crash_rate"]
+        assert reference["trials"] == 160 * uavs  # ten times the common 16 episodes
+        tests = stage["crashes_vs_reference"][scene]["MAPPO (CTDE, LSTM in both), all seeds"]
+        assert {t["verdict"] for t in tests.values()} <= {"fewer", "more", "not shown"}
         paired = stage["differences"][scene]["MAPPO (CTDE, LSTM in both)"]
         assert set(paired) == {"reference controller", "reference + safety filter",
                                "particle swarm (PSO)"}
@@ -87,10 +94,11 @@ def test_quick_tables_hold_every_promised_row(quick):
     assert {(r["num_uavs"], r["planner"]) for r in speed["rows"]} == {
         (n, p) for n in (2, 4) for p in ("MAPPO policy", "MAPPO policy + filter",
                                                 "PSO re-plan")}
-    for n in ("2", "4"):  # quality over every CTDE seed, paired with PSO's
-        seeds = speed["over_seeds"][n]
-        assert seeds["seeds"] == 2 and seeds["difference"]["n"] == 2
-        assert seeds["per_decision_ratio"] > 0
+    for n in ("2", "4"):  # quality over every CTDE seed, bare and filtered, paired with PSO's
+        for label in ("MAPPO policy", "MAPPO policy + filter"):
+            seeds = speed["over_seeds"][n][label]
+            assert seeds["seeds"] == 2 and seeds["difference"]["n"] == 2
+            assert seeds["per_decision_ratio"] > 0
 
 
 @pytest.mark.slow
