@@ -238,12 +238,12 @@ def with_paired_return(summary: dict, stats: dict, paired: int | None) -> dict:
                                          "episodes": int(paired)}}
 
 
-def paired_return(summary: dict) -> tuple[float, int]:
-    """(mean return, episodes) on the episodes a cell shares with the cells it is compared
-    with: its "paired_return", or its whole return where it flew only those."""
+def paired_return(summary: dict) -> float:
+    """The mean return on the episodes a cell shares with the cells it is compared with: its
+    "paired_return", or its whole return where it flew only those."""
     if "paired_return" in summary:
-        return summary["paired_return"]["mean"], summary["paired_return"]["episodes"]
-    return float(summary["return"]["mean"]), int(summary["episodes"])
+        return float(summary["paired_return"]["mean"])
+    return float(summary["return"]["mean"])
 
 
 def _keep_size(config: jconfig.Config) -> list[str]:

@@ -103,14 +103,14 @@ class TestStage(Experiment):
                     continue
                 rows[f"{name}, all seeds"] = rp.group_metrics(done)
                 seeds[f"{name}, all seeds"] = len(done)
-                per_seed[name] = [paired_return(r)[0] for r in done]
+                per_seed[name] = [paired_return(r) for r in done]
             planners = {}
             for (kind, shielded, sc), cell in base.items():
                 if sc == scene and cell.name in records:
                     label = BASELINE_LABELS[(kind, shielded)]
                     rows[label] = _episode_cis(rp.with_counts(records[cell.name]["result"], n))
                     seeds[label] = "-"
-                    planners[label] = paired_return(records[cell.name]["result"])[0]
+                    planners[label] = paired_return(records[cell.name]["result"])
             bars[scene] = rows
             diffs = _differences(per_seed, planners)
             crashes[scene] = _crash_tests(rows)
