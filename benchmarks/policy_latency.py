@@ -50,7 +50,8 @@ def main() -> None:
     config = load()
     env = make_env(config)
     obs_size = env.obs_size
-    agent = make_agent(config.network, env.num_agents, env.action_size)
+    agent = make_agent(config.network, env.num_agents, env.action_size, obs_size,
+                       env.global_state_size)
     h = agent.init_hidden(1)[0]
     actor_params = agent.actor.init(jax.random.key(0), tuple(x[:1] for x in h),
                                     jnp.zeros((1, 1, obs_size)), jnp.zeros((1, 1), bool))

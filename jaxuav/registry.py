@@ -173,6 +173,27 @@ register(EnvSpec("UAV-8-v0", **_UAV, kwargs={"num_uavs": 8}, about="8 UAVs"))
 register(EnvSpec("UAV-reduced-sensing-v0", **_UAV, kwargs={"num_rays": 0},
                  params={"sensing_radius": 20.0},
                  about="no range rays and a 20 m sensing radius"))
+# A world that moves: three intruders (radius 4-6 m, up to the ceiling, 3-6 m/s) crossing the
+# corridor within 30 degrees of the y axis, bouncing off its ends and the arena's sides.
+register(EnvSpec("UAV-dynamic-v0", **_UAV, kwargs={"num_intruders": 3},
+                 about="3 intruders (4-6 m, 3-6 m/s) crossing the corridor"))
+# Sensors that fail (the faults of `EnvParams`): GPS-like 1 m and 0.3 m/s on the own state,
+# 1 m and 0.5 m/s on the neighbours, 1 m on the obstacles, 1 m on the rays, and each
+# neighbour slot, obstacle slot and ray dropped with probability 0.3 per step (flagged).
+NOISY = {"noise_own_pos": 1.0, "noise_own_vel": 0.3, "noise_neighbour_pos": 1.0,
+         "noise_neighbour_vel": 0.5, "noise_obstacle_pos": 1.0, "noise_obstacle_vel": 0.5,
+         "noise_ray": 1.0, "dropout_neighbour": 0.3, "dropout_obstacle": 0.3,
+         "dropout_ray": 0.3}
+register(EnvSpec("UAV-noisy-v0", **_UAV, kwargs={"sensor_faults": True}, params=NOISY,
+                 about="sensor noise and 30% dropout of every slot and ray"))
+# Both, with what the UAVs see cut to intermittent glimpses: the intruders of UAV-dynamic-v0,
+# the noise of UAV-noisy-v0 with half of all returns dropped, and an observation 2 steps
+# (1 s) old.
+register(EnvSpec("UAV-dynamic-noisy-v0", **_UAV,
+                 kwargs={"num_intruders": 3, "sensor_faults": True, "max_delay": 2},
+                 params={**NOISY, "dropout_neighbour": 0.5, "dropout_obstacle": 0.5,
+                         "dropout_ray": 0.5, "obs_delay": 2},
+                 about="intruders, noise, 50% dropout and a 1 s old observation"))
 # The Holybro X500's envelope (benchmarks/identify_x500.py reads it from crazyflow's so_rpy
 # model: 2.28 kg, 4 x 12.13 N of thrust = 21.28 m/s^2, 4 x 1 N = 1.75 m/s^2 at the least;
 # its acceleration rises after a 0.09-0.10 s dead time with a 0.12-0.13 s time constant), with

@@ -40,6 +40,10 @@ centre, radius and height relative to the UAV):
      velocity_gain = 1 would reach v_des in one step if unclipped (a P loop on the velocity,
      i.e. a PD law on the position around the moving set-point).
 
+Moving obstacles (intruders, in worlds that have them) are taken where they are now by the
+heading rays of step 2, and in their own frame by the safety net of step 4: the closing speed
+it caps is the UAV's velocity relative to the intruder's observed velocity.
+
 Being memoryless, the rule can circle in a dead end between overlapping cylinders; that, not
 crashing, is what most of its rare failures are.
 """
@@ -54,8 +58,11 @@ import jax.numpy as jnp
 from flax import struct
 from jax.tree_util import Partial
 
-from jaxuav.envs.uav.obs_layout import decode_obs
+from jaxuav.envs.uav.obs_layout import ObsLayout, decode_obs
 from jaxuav.envs.uav.types import EnvParams
+
+
+DEFAULT_LAYOUT = ObsLayout(3, 3, 2, 16)  # UAV-v0's
 
 
 @struct.dataclass
@@ -129,17 +136,17 @@ def _wall_distance(pos_h: jax.Array, rays: jax.Array, lo: float, hi: jax.Array) 
     return jnp.maximum(jnp.min(to_wall, -1), 0.0)
 
 
-def reference_action(obs: jax.Array, params: EnvParams, num_neighbours: int = 3,
-                     num_obstacles_observed: int = 3, num_rays: int = 16,
+def reference_action(obs: jax.Array, params: EnvParams, layout: ObsLayout = DEFAULT_LAYOUT,
                      config: ReferenceConfig = ReferenceConfig()) -> jax.Array:
     """Reference actions (N, 3) in [-1, 1] from local observations obs (N, obs_size).
 
-    num_neighbours, num_obstacles_observed and num_rays must match the env's (they locate the
-    slots). The rule reads only the slots, not the range rays.
-    Works on any leading shape; every UAV uses only its own row. See the module docstring.
+    layout: the env's `obs_layout` (it locates the slots). The rule reads only the slots, not
+    the range rays. Works on any leading shape; every UAV uses only its own row. See the
+    module docstring.
     """
     c = config
-    o = decode_obs(obs, params, num_neighbours, num_obstacles_observed, num_rays)
+    num_obstacles_observed = layout.num_obstacles_observed
+    o = decode_obs(obs, params, layout)
     z = o.pos[..., 2]
     vel_h = o.vel[..., :2]
     speed_h = _norm(vel_h)
@@ -215,7 +222,8 @@ def reference_action(obs: jax.Array, params: EnvParams, num_neighbours: int = 3,
     closing_limit = jnp.sqrt(2.0 * c.braking_accel * jnp.maximum(o.ob_surface - c.keep_out, 0.0))
     push = c.obstacle_push * jnp.maximum(0.0, c.keep_out - o.ob_surface)
     for j in reversed(range(num_obstacles_observed)):
-        closing = -jnp.sum(v_h * away[..., j, :], -1)
+        relative = v_h - o.ob_vel[..., j, :] if layout.obstacle_velocity else v_h
+        closing = -jnp.sum(relative * away[..., j, :], -1)  # in the obstacle's frame
         excess = jnp.where(near[..., j], jnp.maximum(0.0, closing - closing_limit[..., j]), 0.0)
         radial = excess + jnp.where(near[..., j], push[..., j], 0.0)
         v_h = v_h + radial[..., None] * away[..., j, :] + excess[..., None] * tangent[..., j, :]
@@ -236,11 +244,10 @@ def reference_action(obs: jax.Array, params: EnvParams, num_neighbours: int = 3,
 
 
 @functools.lru_cache(maxsize=32)
-def _policy(num_neighbours: int, num_obstacles_observed: int, num_rays: int) -> Callable:
+def _policy(layout: ObsLayout) -> Callable:
     """One function object per slot layout, so compiled rollouts are reused."""
     def policy(params: EnvParams, config: ReferenceConfig, key: jax.Array, obs: jax.Array):
-        return reference_action(obs, params, num_neighbours, num_obstacles_observed, num_rays,
-                                config)
+        return reference_action(obs, params, layout, config)
     return policy
 
 
@@ -251,8 +258,7 @@ def reference_policy(env, params: EnvParams, config: ReferenceConfig = Reference
     A `jax.tree_util.Partial`: params and config are traced, so changing them does not recompile
     a rollout.
     """
-    return Partial(_policy(env.num_neighbours, env.num_obstacles_observed, env.num_rays), params,
-                   config)
+    return Partial(_policy(getattr(env, "unwrapped", env).obs_layout), params, config)
 
 
 def random_action(key: jax.Array, obs: jax.Array, action_size: int = 3) -> jax.Array:

@@ -39,6 +39,11 @@ def problems(c: Config, env_ok: bool = True) -> list[str]:
          f"weights_concentration: must be > 0, got {c.weights_concentration}")
     need(c.chunk_length >= 0, f"chunk_length: must be >= 0 (0: the whole rollout), "
                               f"got {c.chunk_length}")
+    need(c.network.frames >= 1, f"frames: must be >= 1 (1: no frame stacking), got "
+                                f"{c.network.frames}")
+    need(c.network.frames == 1 or c.rnn == "none",
+         f"frames: frame stacking ({c.network.frames}) is the memory of networks without a "
+         f"recurrent layer; it needs rnn = \"none\", got rnn = \"{c.rnn}\"")
     p += _sequences(c)
     if env_ok:
         p += _with_env(c)

@@ -47,6 +47,9 @@ class NetworkConfig:
     rnn_size: int = 64
     activation: Literal["relu", "tanh"] = "relu"
     init_log_std: float = -0.5
+    frames: int = 1  # frame stacking: actor and critic read their last `frames` inputs
+    #   (zeros before an episode's first step); > 1 needs rnn = "none" (memory without a
+    #   recurrent layer, the usual baseline for one)
 
 
 @dataclass(frozen=True)

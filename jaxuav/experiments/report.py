@@ -86,6 +86,12 @@ def group_metrics(summaries: list[dict]) -> dict:
     return out
 
 
+def episode_metrics(summary: dict) -> dict:
+    """The metrics of one evaluation (one planner, no seeds), with their intervals over
+    episodes (rates: over its UAV flights)."""
+    return {k: summary.get(k) for k, _, _ in METRICS}
+
+
 def metrics_table(rows: dict[str, dict], seeds: dict[str, int], first: str = "") -> str:
     """Markdown table: one row per group (label -> group_metrics), a seeds column."""
     head = f"| {first or 'policy'} | seeds | " + " | ".join(t for _, t, _ in METRICS) + " |"

@@ -15,14 +15,23 @@ import numpy as np
 
 from jaxuav.experiments import report as rp
 from jaxuav.stats import verdict, welch
-from jaxuav.experiments.cells import (EVAL_SEED, SELECTION_SEED, fly_cell, num_agents,
-                                     scene_overrides)
+from jaxuav.experiments.cells import (EVAL_SEED, SELECTION_SEED, baseline_cell, fly_cell,
+                                     num_agents, scene_overrides)
 from jaxuav.experiments.experiment import Context, Experiment, missing, results_of
 
 PLACEMENTS = ("none", "actor", "critic", "both")
-SCENES = {"default": "UAV-v0", "reduced": "UAV-reduced-sensing-v0"}
-SENSING = {"default": [], "reduced": scene_overrides(SCENES["reduced"])}
+SCENES = {"default": "UAV-v0", "reduced": "UAV-reduced-sensing-v0",
+          "dynamic": "UAV-dynamic-v0", "faulty": "UAV-dynamic-noisy-v0"}
+SENSING = {"default": [], **{s: scene_overrides(SCENES[s]) for s in list(SCENES)[1:]}}
+# The scenes of the moving world: they add the frame-stacking baseline (no RNN, the last
+# FRAMES observations) and leave out the GRU cells.
+MOVING = ("dynamic", "faulty")
+FRAMES = 4
+STACK = f"frames-{FRAMES}"
 MIN_SEEDS = 5
+# The dynamic scene's safety goal: the best placement flown through the filter, with the
+# reference controller (bare and filtered) and the particle swarm on the same scenarios.
+PSO_EPISODES = 200
 
 
 class RNNPlacement(Experiment):
@@ -30,9 +39,15 @@ class RNNPlacement(Experiment):
     about = "paper Fig. 6: no RNN / actor / critic / both (LSTM), GRU at the best placement"
 
     def lstm_groups(self, ctx: Context) -> dict[tuple[str, str], list]:
-        return {(sensing, p): [ctx.train([*extra, f"rnn={p}", "cell=lstm"], s)
-                               for s in range(ctx.num_seeds(MIN_SEEDS))]
-                for sensing, extra in SENSING.items() for p in PLACEMENTS}
+        """{(scene, placement): training cells}, with the frame-stacking group of the moving
+        scenes."""
+        seeds = range(ctx.num_seeds(MIN_SEEDS))
+        groups = {(sensing, p): [ctx.train([*extra, f"rnn={p}", "cell=lstm"], s) for s in seeds]
+                  for sensing, extra in SENSING.items() for p in PLACEMENTS}
+        for sensing in MOVING:
+            groups[(sensing, STACK)] = [ctx.train([*SENSING[sensing], "rnn=none",
+                                                   f"frames={FRAMES}"], s) for s in seeds]
+        return groups
 
     def selection_cells(self, ctx: Context) -> dict[tuple[str, str], list]:
         """{(sensing, placement): fly cells} of every recurrent LSTM placement on half as
@@ -40,7 +55,8 @@ class RNNPlacement(Experiment):
         these, never on the reported scenarios."""
         return {(sensing, p): [fly_cell(c, SCENES[sensing], False, ctx.episodes // 2,
                                         eval_seed=SELECTION_SEED) for c in cells]
-                for (sensing, p), cells in self.lstm_groups(ctx).items() if p != "none"}
+                for (sensing, p), cells in self.lstm_groups(ctx).items()
+                if p in PLACEMENTS[1:]}
 
     def selection_returns(self, ctx: Context, records: dict, sensing: str) -> dict | None:
         """{placement: mean over seeds of the selection cells' mean return}, once every
@@ -60,7 +76,7 @@ class RNNPlacement(Experiment):
     def gru_groups(self, ctx, records) -> dict[tuple[str, str], list]:
         out = {}
         for sensing, extra in SENSING.items():
-            p = self.best(ctx, records, sensing)
+            p = self.best(ctx, records, sensing) if sensing not in MOVING else None
             if p is not None:
                 out[(sensing, f"gru-{p}")] = [ctx.train([*extra, f"rnn={p}", "cell=gru"], s)
                                               for s in range(ctx.num_seeds(MIN_SEEDS))]
@@ -76,7 +92,24 @@ class RNNPlacement(Experiment):
                  for cells in groups.values() if s < len(cells)]
         selecting = [f for cells in self.selection_cells(ctx).values() for f in cells
                      if f.spec["policy"] in records]
-        return order + selecting + list(self.check_cells(ctx).values())
+        return (order + selecting + list(self.check_cells(ctx).values())
+                + list(self.safety_cells(ctx, records).values()))
+
+    def safety_cells(self, ctx: Context, records: dict) -> dict[str, object]:
+        """The dynamic scene's safety check, once its best placement is chosen: that
+        placement's seeds through the filter, and the planners, on the reported scenarios."""
+        scene, best = SCENES["dynamic"], self.best(ctx, records, "dynamic")
+        if best is None:
+            return {}
+        trained = self.lstm_groups(ctx)[("dynamic", best)]
+        base = ctx.base()
+        out = {f"policy-{i}": fly_cell(c, scene, True, ctx.episodes)
+               for i, c in enumerate(trained)}
+        out["reference"] = baseline_cell("reference", base, scene, ctx.episodes)
+        out["reference-filtered"] = baseline_cell("reference", base, scene, ctx.episodes, True)
+        pso = min(PSO_EPISODES, ctx.episodes)
+        out["pso"] = baseline_cell("pso", base, scene, pso, pso_config=ctx.pso_config(4))
+        return out
 
     def report(self, ctx, records):
         groups = {**self.lstm_groups(ctx), **self.gru_groups(ctx, records)}
@@ -95,11 +128,15 @@ class RNNPlacement(Experiment):
             seeds = {_label(p): len(evals[(s, p)]) for (s, p) in groups
                      if s == sensing and evals[(s, p)]}
             best = self.best(ctx, records, sensing)
+            others = PLACEMENTS[1:] + ((STACK,) if sensing in MOVING else ())
             answers = {f"{p} - none": welch(scores((sensing, p)), scores((sensing, "none")))
-                       for p in PLACEMENTS[1:]}
-            if best:
+                       for p in others}
+            if best and (sensing, f"gru-{best}") in groups:
                 answers[f"gru-{best} - {best}"] = welch(scores((sensing, f"gru-{best}")),
                                                           scores((sensing, best)))
+            if best and sensing in MOVING:
+                answers[f"{best} - {STACK}"] = welch(scores((sensing, best)),
+                                                     scores((sensing, STACK)))
             md += [f"### {sensing} sensing\n", "Mean and 95% t-interval over training seeds; "
                    "rates: the seeds' UAV flights pooled, with exact 95% intervals and counts.\n",
                    rp.metrics_table(rows, seeds, "RNN placement"),
@@ -142,8 +179,11 @@ class RNNPlacement(Experiment):
                     for c in (first, cell)]
             data["check"][p] = pair
             md.append(f"| {p} | {rp.pair(pair[0])} | {rp.pair(pair[1])} |")
+        safety = self.safety_cells(ctx, records)
+        md += self.safety_section(safety, records, n, data, self.best(ctx, records, "dynamic"))
         every = [c for cells in groups.values() for c in cells] + list(checks.values()) + [
-            f for cells in self.selection_cells(ctx).values() for f in cells]
+            f for cells in self.selection_cells(ctx).values() for f in cells] + list(
+            safety.values())
         gone = missing(records, every)
         if gone:
             md += ["", f"Missing cells ({len(gone)}): {', '.join(gone)}"]
@@ -158,6 +198,34 @@ class RNNPlacement(Experiment):
         return "\n".join(md), data
 
     @staticmethod
+    def safety_section(cells: dict, records: dict, n: int, data: dict, best: str | None
+                       ) -> list[str]:
+        """The dynamic scene through the safety filter: the best placement's seeds pooled,
+        and the planners, on the reported scenarios (rates with exact intervals)."""
+        if not cells:
+            return []
+        done = [rp.with_counts(records[c.name]["result"], n) for k, c in cells.items()
+                if k.startswith("policy-") and c.name in records]
+        rows, seeds = {}, {}
+        if done:
+            label = f"{_label(best)} + safety filter"
+            rows[label], seeds[label] = rp.group_metrics(done), len(done)
+        for key, label in (("reference", "reference controller"),
+                           ("reference-filtered", "reference controller + safety filter"),
+                           ("pso", "particle swarm (PSO)")):
+            if cells[key].name in records:
+                rows[label] = rp.episode_metrics(rp.with_counts(
+                    records[cells[key].name]["result"], n))
+                seeds[label] = "-"
+        data["dynamic_safety"] = rows
+        return ["### The dynamic scene through the safety filter\n",
+                f"{SCENES['dynamic']}, the scenarios of key {EVAL_SEED} (the particle swarm "
+                f"flies the first {cells['pso'].spec['episodes']}); crashes include collisions "
+                "with the intruders. Goal: at most 0.5% of UAVs crashed and at least 95% at "
+                "their target for the best placement.\n",
+                rp.metrics_table(rows, seeds), ""]
+
+    @staticmethod
     def convergence(groups: dict, records: dict, sensing: str) -> dict[str, dict]:
         """{placement: {"mean": mean_ci over seeds of the training return averaged over
         every update, "minus_none": Welch difference to no RNN}} of one sensing."""
@@ -169,6 +237,8 @@ class RNNPlacement(Experiment):
 
 
 def _label(placement: str) -> str:
+    if placement == STACK:
+        return f"frame stack ({FRAMES}), no RNN"
     if placement.startswith("gru-"):
         return f"GRU in {placement[4:]}"
     return "no RNN" if placement == "none" else f"LSTM in {placement}"

@@ -108,7 +108,7 @@ class TestStage(Experiment):
             for (kind, shielded, sc), cell in base.items():
                 if sc == scene and cell.name in records:
                     label = BASELINE_LABELS[(kind, shielded)]
-                    rows[label] = _episode_cis(rp.with_counts(records[cell.name]["result"], n))
+                    rows[label] = rp.episode_metrics(rp.with_counts(records[cell.name]["result"], n))
                     seeds[label] = "-"
                     planners[label] = paired_return(records[cell.name]["result"])
             bars[scene] = rows
@@ -219,9 +219,3 @@ def _differences_table(diffs: dict) -> str:
             f"{rp.fmt(d[p], '+.3f')} {d[p]['verdict']}" if p in d else "-" for p in planners)
             + " |")
     return "\n".join(lines)
-
-
-def _episode_cis(summary: dict) -> dict:
-    """The metrics of one evaluation, with their intervals over episodes."""
-    return {k: summary.get(k) for k, _, _ in rp.METRICS}
-

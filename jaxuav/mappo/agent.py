@@ -18,6 +18,7 @@ import jax.numpy as jnp
 
 from jaxuav.config import NetworkConfig
 from jaxuav.networks import Actor, ActorSpec, Critic, initial_hidden
+from jaxuav.networks.recurrent import hidden_width
 
 
 class Agent(NamedTuple):
@@ -25,7 +26,8 @@ class Agent(NamedTuple):
     critic: Critic
     actor_cell: str | None
     critic_cell: str | None
-    rnn_size: int
+    actor_width: int  # of each hidden array (`hidden_width`)
+    critic_width: int
     centralised: bool
     num_agents: int
     num_values: int = 0  # 0: scalar critic; R: one value per reward component
@@ -41,8 +43,9 @@ class Agent(NamedTuple):
 
     def init_hidden(self, num_envs: int) -> tuple:
         """(actor hidden for E N sequences, critic hidden for E K sequences), all zeros."""
-        return (initial_hidden(self.actor_cell, num_envs * self.num_agents, self.rnn_size),
-                initial_hidden(self.critic_cell, num_envs * self.critic_per_env, self.rnn_size))
+        return (initial_hidden(self.actor_cell, num_envs * self.num_agents, self.actor_width),
+                initial_hidden(self.critic_cell, num_envs * self.critic_per_env,
+                               self.critic_width))
 
     def critic_input(self, obs: jax.Array, global_state: jax.Array) -> jax.Array:
         """(..., E, K, C) critic input from obs (..., E, N, O) and global state (..., E, N, G)."""
@@ -83,28 +86,38 @@ def _reshape_dist(dist: Any, lead: tuple) -> distrax.MultivariateNormalDiag:
     return distrax.MultivariateNormalDiag(mean, scale)
 
 
+def _cells(network: NetworkConfig) -> tuple[str | None, str | None]:
+    """(actor cell, critic cell): the recurrent cell where network.rnn puts one, "stack"
+    for both when frames > 1 (frame stacking, rnn = none), else None."""
+    if network.frames > 1:
+        return "stack", "stack"
+    return (network.cell if network.rnn in ("both", "actor") else None,
+            network.cell if network.rnn in ("both", "critic") else None)
+
+
 def actor_spec(network: NetworkConfig, obs_size: int, action_size: int, num_weights: int = 0
                ) -> ActorSpec:
     """The actor of `network` for observations of obs_size (+ num_weights entries of ω)."""
-    return ActorSpec(obs_size=obs_size, action_size=action_size,
-                     cell=network.cell if network.rnn in ("both", "actor") else None,
+    return ActorSpec(obs_size=obs_size, action_size=action_size, cell=_cells(network)[0],
                      fc_size=network.fc_size, rnn_size=network.rnn_size,
                      activation=network.activation, init_log_std=network.init_log_std,
-                     num_weights=num_weights)
+                     num_weights=num_weights, frames=network.frames)
 
 
-def make_agent(network: NetworkConfig, num_agents: int, action_size: int, num_values: int = 0
-               ) -> Agent:
-    """The networks of `network` for an env with `num_agents` agents of `action_size` actions;
-    num_values: 0 for a scalar critic, else one value per reward component."""
-    actor_cell = network.cell if network.rnn in ("both", "actor") else None
-    critic_cell = network.cell if network.rnn in ("both", "critic") else None
+def make_agent(network: NetworkConfig, num_agents: int, action_size: int, obs_size: int,
+               critic_size: int, num_values: int = 0) -> Agent:
+    """The networks of `network` for an env with `num_agents` agents of `action_size` actions,
+    actor inputs of obs_size and critic inputs of critic_size numbers; num_values: 0 for a
+    scalar critic, else one value per reward component."""
+    actor_cell, critic_cell = _cells(network)
     common = dict(fc_size=network.fc_size, rnn_size=network.rnn_size,
                   activation=network.activation)
     return Agent(
         actor=Actor(action_size=action_size, cell=actor_cell,
                     init_log_std=network.init_log_std, **common),
         critic=Critic(cell=critic_cell, num_values=num_values, **common),
-        actor_cell=actor_cell, critic_cell=critic_cell, rnn_size=network.rnn_size,
+        actor_cell=actor_cell, critic_cell=critic_cell,
+        actor_width=hidden_width(actor_cell, network.rnn_size, network.frames, obs_size),
+        critic_width=hidden_width(critic_cell, network.rnn_size, network.frames, critic_size),
         centralised=network.critic == "centralised", num_agents=num_agents,
         num_values=num_values)

@@ -88,11 +88,13 @@ class Trainer:
         self.env = AutoResetWrapper(env)
         self.env_params = env.default_params if env_params is None else env_params
         num_rewards = len(env.reward_components)
+        self.critic_size = (env.global_state_size if config.network.critic == "centralised"
+                            else env.obs_size)
         self.agent: Agent = make_agent(config.network, env.num_agents, env.action_size,
+                                       env.obs_size, self.critic_size,
                                        num_rewards if config.vector_critic else 0)
         self.num_weights = num_rewards if config.weights == "conditioned" else 0
         self.optimizer = make_optimizer(config)
-        self.critic_size = env.global_state_size if self.agent.centralised else env.obs_size
 
     def actor_spec(self) -> ActorSpec:
         """The actor this trainer trains (what a policy file or `Policy` rebuilds)."""
@@ -111,7 +113,8 @@ class Trainer:
 
     def describe(self) -> str:
         c = self.config
-        return (f"MAPPO, critic={c.critic}, rnn={c.rnn}/{c.cell}, "
+        memory = f"frames={c.network.frames}" if c.network.frames > 1 else f"rnn={c.rnn}/{c.cell}"
+        return (f"MAPPO, critic={c.critic}, {memory}, "
                 f"{'weights conditioned' if c.weights == 'conditioned' else 'fixed weights'}")
 
     def init_params(self, key: jax.Array) -> dict:

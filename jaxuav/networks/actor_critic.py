@@ -13,24 +13,28 @@ import jax
 import jax.numpy as jnp
 
 from jaxuav.networks.init import orthogonal
-from jaxuav.networks.recurrent import Hidden, RecurrentCore
+from jaxuav.networks.recurrent import Hidden, RecurrentCore, stack_frames
 
 _ACTIVATIONS = {"relu": nn.relu, "tanh": nn.tanh}
 
 
 class Torso(nn.Module):
-    """FC(fc_size) -> recurrent(rnn_size), or FC(rnn_size) when cell is None -> FC(fc_size)."""
+    """FC(fc_size) -> recurrent(rnn_size), or FC(rnn_size) when cell is None -> FC(fc_size).
+    cell "stack": no recurrent layer, the input is the last `frames` inputs (frame stacking,
+    `stack_frames`), then as for None."""
 
     fc_size: int
     rnn_size: int
-    cell: Literal["lstm", "gru"] | None
+    cell: Literal["lstm", "gru", "stack"] | None
     activation: str = "relu"
 
     @nn.compact
     def __call__(self, hidden: Hidden, x: jax.Array, resets: jax.Array):
         act = _ACTIVATIONS[self.activation]
+        if self.cell == "stack":
+            x, hidden = stack_frames(hidden, x, resets)
         x = act(nn.Dense(self.fc_size, kernel_init=orthogonal(2 ** 0.5))(x))
-        if self.cell is None:
+        if self.cell in (None, "stack"):
             x = act(nn.Dense(self.rnn_size, kernel_init=orthogonal(2 ** 0.5))(x))
         else:
             x, hidden = RecurrentCore(self.cell, self.rnn_size)(hidden, x, resets)
@@ -48,7 +52,7 @@ class Actor(nn.Module):
     action_size: int
     fc_size: int = 128
     rnn_size: int = 64
-    cell: Literal["lstm", "gru"] | None = "lstm"
+    cell: Literal["lstm", "gru", "stack"] | None = "lstm"
     activation: str = "relu"
     init_log_std: float = -0.5
 
@@ -68,7 +72,7 @@ class Critic(nn.Module):
 
     fc_size: int = 128
     rnn_size: int = 64
-    cell: Literal["lstm", "gru"] | None = "lstm"
+    cell: Literal["lstm", "gru", "stack"] | None = "lstm"
     activation: str = "relu"
     num_values: int = 0
 

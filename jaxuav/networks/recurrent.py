@@ -28,15 +28,42 @@ import jax.numpy as jnp
 
 from jaxuav.networks.init import orthogonal
 
-Hidden = tuple  # (h, c) for an LSTM, (h,) for a GRU, () for no recurrence; each (B, H)
+Hidden = tuple  # (h, c) for an LSTM, (h,) for a GRU, (past inputs,) for frame stacking,
+#   () for none; each (B, width)
 Cell = Literal["lstm", "gru"]
 GATES = {"lstm": 4, "gru": 3}
 
 
-def initial_hidden(cell: Cell | None, batch: int, size: int) -> Hidden:
-    """All-zero hidden state for `batch` sequences; () when there is no recurrent layer."""
-    count = {"lstm": 2, "gru": 1, None: 0}[cell]
+def hidden_width(cell: str | None, rnn_size: int, frames: int, input_size: int) -> int:
+    """Width of each hidden array: rnn_size for an LSTM or GRU, (frames - 1) * input_size for
+    frame stacking ("stack": the inputs before the current one), 0 without memory."""
+    if cell == "stack":
+        return (frames - 1) * input_size
+    return rnn_size if cell else 0
+
+
+def initial_hidden(cell: str | None, batch: int, size: int) -> Hidden:
+    """All-zero hidden state for `batch` sequences of width `size` (`hidden_width`); () when
+    the network has no memory."""
+    count = {"lstm": 2, "gru": 1, "stack": 1, None: 0}[cell]
     return tuple(jnp.zeros((batch, size)) for _ in range(count))
+
+
+def stack_frames(hidden: Hidden, x: jax.Array, resets: jax.Array) -> tuple[jax.Array, Hidden]:
+    """Frame stacking, the memory without a recurrent layer: x (T, B, D), resets (T, B),
+    hidden ((B, (k - 1) D),) the k - 1 inputs before the first -> (windows (T, B, k D), the
+    last k inputs at each step, oldest first, with zeros for steps before the episode's first,
+    and the new hidden state). It has no parameters."""
+    (past,) = hidden
+    width = x.shape[-1]
+
+    def body(past, inputs):
+        xt, reset = inputs
+        window = jnp.concatenate([jnp.where(reset[:, None], 0.0, past), xt], -1)
+        return window[:, width:], window
+
+    past, windows = jax.lax.scan(body, past, (x, resets))
+    return windows, (past,)
 
 
 class RecurrentCore(nn.Module):

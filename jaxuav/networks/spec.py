@@ -7,7 +7,7 @@ import dataclasses
 from dataclasses import dataclass
 
 from jaxuav.networks.actor_critic import Actor
-from jaxuav.networks.recurrent import initial_hidden
+from jaxuav.networks.recurrent import hidden_width, initial_hidden
 
 
 @dataclass(frozen=True)
@@ -18,12 +18,13 @@ class ActorSpec:
 
     obs_size: int
     action_size: int
-    cell: str | None = "lstm"  # "lstm", "gru", or None: feed-forward
+    cell: str | None = "lstm"  # "lstm", "gru", "stack" (frame stacking), or None: feed-forward
     fc_size: int = 128
     rnn_size: int = 64
     activation: str = "relu"
     init_log_std: float = -0.5
     num_weights: int = 0
+    frames: int = 1  # inputs the "stack" cell reads (the current one and frames - 1 before)
 
     def build(self) -> Actor:
         return Actor(action_size=self.action_size, fc_size=self.fc_size,
@@ -32,7 +33,8 @@ class ActorSpec:
 
     def initial_hidden(self, rows: int) -> tuple:
         """The hidden state at an episode start, one row per agent."""
-        return initial_hidden(self.cell, rows, self.rnn_size)
+        return initial_hidden(self.cell, rows, hidden_width(
+            self.cell, self.rnn_size, self.frames, self.obs_size + self.num_weights))
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

@@ -83,7 +83,7 @@ def test_decode_obs_recovers_the_state(env4):
     pos = state.pos.at[0].set(jnp.stack([ox + 3.0, oy - 2.0, jnp.minimum(height, 50.0) + 5.0]))
     state = state.replace(pos=pos, vel=state.vel.at[1].set(jnp.array([3.0, -2.0, 1.0])))
     obs = jax.jit(env.observe)(state, params)
-    o = decode_obs(obs, params, env.num_neighbours, env.num_obstacles_observed, env.num_rays)
+    o = decode_obs(obs, params, env.obs_layout)
     np.testing.assert_allclose(o.pos, state.pos, atol=1e-4)
     np.testing.assert_allclose(o.to_target, state.target - state.pos, atol=1e-4)
     np.testing.assert_allclose(o.vel, state.vel, atol=1e-5)

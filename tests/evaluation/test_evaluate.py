@@ -135,7 +135,7 @@ def test_policy_object_acts_as_the_trainers_policy(run_dir):
     config = policy.config
     env = make_env(config)
     n = env.num_agents
-    agent = make_agent(config.network, n, env.action_size)
+    agent = make_agent(config.network, n, env.action_size, env.obs_size, env.global_state_size)
     obs = jax.random.normal(jax.random.key(0), (3, n, env.obs_size))  # 3 steps, one env
     starts = jnp.array([True, False, False])
     dist, _ = agent.policy({"actor": policy.params}, agent.init_hidden(1)[0], obs[:, None],

@@ -24,9 +24,24 @@ EPISODE_METRICS = {
 }
 
 
-# The constructor's arguments (they fix array shapes) and the least value of each.
+# The constructor's arguments (they fix array shapes and which code is traced) and the least
+# value of each; a bool is a switch.
 SHAPES = {"num_uavs": 1, "num_obstacles": 0, "grid_size": 1, "num_neighbours": 0,
-          "num_obstacles_observed": 0, "patch_half": 0, "num_rays": 0}
+          "num_obstacles_observed": 0, "patch_half": 0, "num_rays": 0, "num_intruders": 0,
+          "sensor_faults": False, "max_delay": 0}
+# The sensor-fault fields of EnvParams: standard deviations and probabilities.
+NOISE_FIELDS = ("noise_own_pos", "noise_own_vel", "noise_neighbour_pos", "noise_neighbour_vel",
+                "noise_obstacle_pos", "noise_obstacle_vel", "noise_ray")
+DROPOUT_FIELDS = ("dropout_neighbour", "dropout_obstacle", "dropout_ray")
+
+
+def _shape_problem(name: str, value) -> str | None:
+    least = SHAPES[name]
+    if isinstance(least, bool):
+        return None if isinstance(value, bool) else f"{name}: must be true or false, got {value!r}"
+    if not isinstance(value, int) or isinstance(value, bool) or value < least:
+        return f"{name}: must be an integer >= {least}, got {value!r}"
+    return None
 
 
 class UAVEnv:
@@ -124,12 +139,10 @@ class UAVEnv:
 
     def __init__(self, num_uavs: int = 4, num_obstacles: int = 8, grid_size: int = 20,
                  num_neighbours: int = 3, num_obstacles_observed: int = 3, patch_half: int = 2,
-                 num_rays: int = 16):
+                 num_rays: int = 16, num_intruders: int = 0, sensor_faults: bool = False,
+                 max_delay: int = 0):
         shapes = {k: v for k, v in locals().items() if k in SHAPES}
-        problems = [f"{name}: must be an integer >= {SHAPES[name]}, got {value!r}"
-                    for name, value in shapes.items()
-                    if not isinstance(value, int) or isinstance(value, bool)
-                    or value < SHAPES[name]]
+        problems = [p for p in (_shape_problem(k, v) for k, v in shapes.items()) if p]
         if problems:  # one per line, each naming its argument
             raise ValueError("\n".join(problems))
         self.num_uavs = num_uavs
@@ -139,11 +152,17 @@ class UAVEnv:
         self.num_obstacles_observed = num_obstacles_observed
         self.patch_half = patch_half
         self.num_rays = num_rays
+        self.num_intruders = num_intruders
+        self.sensor_faults = sensor_faults
+        self.max_delay = max_delay
         self.episode_metrics = {
             **EPISODE_METRICS,
             "path_length": EpisodeMetric("sum", (num_uavs,)),  # m flown per UAV
             "arrival_step": EpisodeMetric("max", (num_uavs,), "int32", initial=-1),
         }
+        if num_intruders:
+            self.episode_metrics["crash_intruder"] = EpisodeMetric("sum", dtype="int32",
+                                                                   logged=True)
 
     def _shapes(self) -> tuple[int, ...]:
         return tuple(getattr(self, name) for name in SHAPES)
@@ -169,7 +188,8 @@ class UAVEnv:
     def obs_layout(self) -> ObsLayout:
         """Where each block of an observation lies; encodes, decodes and sizes it."""
         return ObsLayout(self.num_neighbours, self.num_obstacles_observed, self.patch_half,
-                         self.num_rays)
+                         self.num_rays, obstacle_velocity=self.num_intruders > 0,
+                         sensor_faults=self.sensor_faults)
 
     @property
     def obs_size(self) -> int:
@@ -228,18 +248,76 @@ class UAVEnv:
             problems.append("start_x, target_x: the start and target bands overlap the obstacle "
                             "band (obstacle_x widened by obstacle_radius): scenarios would not "
                             "be valid")
+        return problems + self._intruder_problems(params) + self._sensor_problems(params)
+
+    def _intruder_problems(self, params: EnvParams) -> list[str]:
+        problems = []
+        for key in ("intruder_speed", "intruder_radius", "intruder_height", "intruder_x"):
+            lo, hi = (float(x) for x in getattr(params, key))
+            if not 0 <= lo <= hi:
+                problems.append(f"{key}: a range (low, high) with 0 <= low <= high, got "
+                                f"({lo:g}, {hi:g})")
+        if not 0 <= float(params.intruder_heading) <= 90:
+            problems.append(f"intruder_heading: degrees from the y axis in [0, 90], got "
+                            f"{float(params.intruder_heading):g}")
+        x_lo, x_hi = (float(x) for x in params.intruder_x)
+        if self.num_intruders and x_hi > float(params.arena_size):
+            problems.append(f"intruder_x: the band must lie in the arena [0, "
+                            f"{float(params.arena_size):g}] m, got ({x_lo:g}, {x_hi:g})")
+        return problems
+
+    def _sensor_problems(self, params: EnvParams) -> list[str]:
+        problems = []
+        faulty = []
+        for key in NOISE_FIELDS:
+            value = float(getattr(params, key))
+            if not value >= 0:
+                problems.append(f"{key}: a standard deviation must be >= 0, got {value:g}")
+            faulty += [key] if value > 0 else []
+        for key in DROPOUT_FIELDS:
+            value = float(getattr(params, key))
+            if not 0 <= value <= 1:
+                problems.append(f"{key}: a probability must be in [0, 1], got {value:g}")
+            faulty += [key] if value > 0 else []
+        if faulty and not self.sensor_faults:
+            problems.append(f"{', '.join(faulty)}: sensor faults need the env built with "
+                            f"sensor_faults = true (env.sensor_faults; it adds the missing "
+                            f"flags to the observation)")
+        delay = params.obs_delay
+        if not isinstance(delay, int) and not (hasattr(delay, "dtype") and delay.ndim == 0):
+            problems.append(f"obs_delay: an integer number of steps, got {delay!r}")
+        elif not 0 <= int(delay) <= self.max_delay:
+            problems.append(f"obs_delay: {int(delay)} steps; this env holds at most "
+                            f"max_delay = {self.max_delay} (env.max_delay), and it must be "
+                            f">= 0")
+        elif int(delay) >= int(params.max_steps):
+            problems.append(f"obs_delay: {int(delay)} steps is not shorter than the episode "
+                            f"(max_steps = {int(params.max_steps)})")
         return problems
 
     # ------------------------------------------------------------------------------------ api
     def reset(self, key: jax.Array, params: EnvParams) -> tuple[jax.Array, EnvState]:
-        state = generator.generate(key, params, self.num_uavs, self.num_obstacles, self.grid_size)
+        state = generator.generate(key, params, self.num_uavs, self.num_obstacles, self.grid_size,
+                                   self.num_intruders)
         # The ground under the base is seen before take-off: it is covered, not paid for.
         covered, _ = coverage.update(state.covered, state.pos, jnp.ones(self.num_uavs, bool),
                                      params)
         state = state.replace(covered=covered)
+        if self.sensor_faults:  # the faults of this episode come from its own key
+            data = (jax.random.key_data(key) if jnp.issubdtype(key.dtype, jax.dtypes.prng_key)
+                    else key)
+            state = state.replace(sensor_key=data)
+        if self.max_delay:  # until max_delay steps have passed, the oldest is the first one
+            sensed = sensing.observe(state, params, self.obs_layout)
+            state = state.replace(obs_history=jnp.broadcast_to(
+                sensed, (self.max_delay + 1,) + sensed.shape))
         return self.observe(state, params), state
 
     def observe(self, state: EnvState, params: EnvParams) -> jax.Array:
+        """(N, obs_size): what each UAV acts on now, the observation sensed obs_delay steps
+        ago (with this episode's sensor faults, if any)."""
+        if state.obs_history is not None:
+            return state.obs_history[params.obs_delay]
         return sensing.observe(state, params, self.obs_layout)
 
     def global_state(self, state: EnvState, params: EnvParams) -> jax.Array:
@@ -278,10 +356,21 @@ class UAVEnv:
         closest = dynamics.closest_approach(rel0, rel1)  # (N, N)
         both = flying[:, None] & flying[None, :] & ~jnp.eye(n, dtype=bool)
         crash_uav = jnp.any(both & (closest < params.collision_distance), axis=-1)
-        gap = generator.obstacle_clearance(state.pos, pos, state.obstacles, params.uav_radius)
+        obstacles, intruder_vel = state.obstacles, state.intruder_vel
+        gap = generator.obstacle_clearance(state.pos, pos, state.obstacles[:self.num_obstacles],
+                                           params.uav_radius)
         crash_obstacle = jnp.any(gap < 0.0, axis=-1)
+        crash_intruder = jnp.zeros(n, bool)
+        if self.num_intruders:  # they move over the step too: the gap in each one's frame
+            moved, intruder_vel = generator.move_intruders(
+                obstacles[self.num_obstacles:], intruder_vel, params)
+            gap_i = generator.moving_clearance(state.pos, pos, obstacles[self.num_obstacles:],
+                                               moved, params.uav_radius)
+            crash_intruder = jnp.any(gap_i < 0.0, axis=-1) & ~crash_obstacle
+            gap = jnp.concatenate([gap, gap_i], -1)
+            obstacles = jnp.concatenate([obstacles[:self.num_obstacles], moved], 0)
         crash_ground = motion.below_ground
-        crashed_now = flying & (crash_ground | crash_obstacle | crash_uav)
+        crashed_now = flying & (crash_ground | crash_obstacle | crash_intruder | crash_uav)
         if motion.lost is not None:  # a vehicle model's own losses (their causes: its info)
             crashed_now = crashed_now | (flying & motion.lost)
         to_target = dynamics.closest_approach(state.target - state.pos, state.target - pos)
@@ -308,10 +397,16 @@ class UAVEnv:
             covered=covered,
             t=state.t + 1,
             vehicle=vehicle,
+            obstacles=obstacles,
+            intruder_vel=intruder_vel,
         )
         terminated = ~jnp.any(new_state.flying)
         truncated = (new_state.t >= params.max_steps) & ~terminated
         done = ~new_state.flying | terminated | truncated
+        if self.max_delay:
+            sensed = sensing.observe(new_state, params, self.obs_layout)
+            new_state = new_state.replace(obs_history=jnp.concatenate(
+                [sensed[None], state.obs_history[:-1]], 0))
         obs = self.observe(new_state, params)
         info = {
             "reward_components": jnp.broadcast_to(parts, (n, 3)),
@@ -322,7 +417,8 @@ class UAVEnv:
             "arrived_now": arrived_now,
             "crash_ground": crashed_now & crash_ground,
             "crash_obstacle": crashed_now & crash_obstacle & ~crash_ground,
-            "crash_uav": crashed_now & crash_uav & ~crash_ground & ~crash_obstacle,
+            "crash_uav": (crashed_now & crash_uav & ~crash_ground & ~crash_obstacle
+                          & ~crash_intruder),
             "fence": events.fence,
             "coverage": jnp.mean(covered, dtype=jnp.float32),
             "action_nonfinite": clean.nonfinite,
@@ -339,4 +435,7 @@ class UAVEnv:
             "path_length": dynamics.norm(pos - state.pos),
             "arrival_step": jnp.where(arrived_now, new_state.t, -1),
         }
+        if self.num_intruders:
+            info["crash_intruder"] = crashed_now & crash_intruder & ~crash_ground
+            info["metrics"]["crash_intruder"] = jnp.sum(info["crash_intruder"])
         return obs, new_state, jnp.broadcast_to(team_reward, (n,)), done, info

@@ -27,6 +27,8 @@ class NeighbourSlot(NamedTuple):
     rel_pos: jax.Array  # (..., 3) other UAV minus this one / sensing radius
     rel_vel: jax.Array  # (..., 3) other UAV minus this one / v_h
     visible: jax.Array  # (...,) 1 = another flying UAV within the sensing radius, 0 = empty
+    missing: jax.Array  # (..., 1) 1 = this slot's return was dropped (then all else is 0);
+    #   (..., 0) unless the layout has sensor_faults
 
 
 class ObstacleSlot(NamedTuple):
@@ -37,6 +39,9 @@ class ObstacleSlot(NamedTuple):
     above: jax.Array  # (...,) obstacle height minus own altitude / ceiling
     radius: jax.Array  # (...,) obstacle radius / sensing radius
     visible: jax.Array  # (...,) 1 = surface within the sensing radius, 0 = empty
+    velocity: jax.Array  # (..., 2) the obstacle's horizontal velocity / v_h (0 for a building);
+    #   (..., 0) unless the layout has obstacle_velocity (worlds with intruders)
+    missing: jax.Array  # (..., 1) 1 = dropped, as for neighbours; (..., 0) without sensor_faults
 
 
 class ObsBlocks(NamedTuple):
@@ -48,16 +53,12 @@ class ObsBlocks(NamedTuple):
     target_direction: jax.Array  # (..., 3) unit vector to own target
     target_distance: jax.Array  # (...,) distance to own target / S
     time_left: jax.Array  # (...,) 1 - t / max_steps
-    neighbours: jax.Array  # (..., K, 7) `NeighbourSlot` fields per slot, nearest first
-    obstacles: jax.Array  # (..., L, 6) `ObstacleSlot` fields per slot, nearest first
+    neighbours: jax.Array  # (..., K, k) `NeighbourSlot` fields per slot, nearest first
+    obstacles: jax.Array  # (..., L, l) `ObstacleSlot` fields per slot, nearest first
     patch: jax.Array  # (..., P * P) team coverage map around the UAV, 1 = covered
     rays: jax.Array  # (..., R) free horizontal distance / sensing radius per range ray
-
-
-# Trailing shape of each field of one slot; the widths of a slot are their products.
-_NEIGHBOUR_SHAPES = NeighbourSlot(rel_pos=(3,), rel_vel=(3,), visible=())
-_OBSTACLE_SHAPES = ObstacleSlot(to_surface=(2,), surface=(), above=(), radius=(), visible=())
-_SLOT_SHAPES = {NeighbourSlot: _NEIGHBOUR_SHAPES, ObstacleSlot: _OBSTACLE_SHAPES}
+    ray_missing: jax.Array  # (..., R) 1 = that ray's return was dropped (the ray then reads 0);
+    #   (..., 0) unless the layout has sensor_faults
 
 
 def _width(shapes: NamedTuple) -> int:
@@ -100,30 +101,60 @@ class ObsLayout:
     """Where each block of the observation (..., size) lies; hashable, so it can be static.
 
     K = num_neighbours, L = num_obstacles_observed, P = 2 * patch_half + 1, R = num_rays.
+    obstacle_velocity adds each obstacle slot's velocity (2 numbers: worlds with intruders);
+    sensor_faults (an env that can drop returns) adds a missing flag to every neighbour and
+    obstacle slot (1 number each) and one per range ray (the ray_missing block, R numbers), so
+    that a dropped return is told apart from an empty slot or a free ray. Both off: the layout of the fault-free static
+    world, 14 + 7 K + 6 L + P^2 + R numbers.
     """
 
     num_neighbours: int
     num_obstacles_observed: int
     patch_half: int
     num_rays: int
+    obstacle_velocity: bool = False
+    sensor_faults: bool = False
 
     def __post_init__(self):
-        for field in dataclasses.fields(self):
+        for field in dataclasses.fields(self)[:4]:
             value = getattr(self, field.name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 0:
                 raise ValueError(f"ObsLayout: {field.name} must be an int >= 0, got {value!r}")
+        for field in dataclasses.fields(self)[4:]:
+            if not isinstance(getattr(self, field.name), bool):
+                raise ValueError(f"ObsLayout: {field.name} must be True or False, got "
+                                 f"{getattr(self, field.name)!r}")
 
     @classmethod
     def from_size(cls, size: int, num_neighbours: int, num_obstacles_observed: int,
-                  num_rays: int) -> ObsLayout:
+                  num_rays: int, obstacle_velocity: bool = False, sensor_faults: bool = False
+                  ) -> ObsLayout:
         """The layout of observations of `size` numbers with these slots and rays (the patch
         is what is left over); ValueError if no patch_half fits."""
-        patch_cells = size - (cls(num_neighbours, num_obstacles_observed, 0, num_rays).size - 1)
+        flags = dict(obstacle_velocity=obstacle_velocity, sensor_faults=sensor_faults)
+        patch_cells = size - (cls(num_neighbours, num_obstacles_observed, 0, num_rays,
+                                  **flags).size - 1)
         side = math.isqrt(max(patch_cells, 0))
         if side * side != patch_cells or side % 2 == 0:
             raise ValueError(f"ObsLayout: no coverage patch fits an observation of {size} with "
                              f"K={num_neighbours}, L={num_obstacles_observed}, R={num_rays}")
-        return cls(num_neighbours, num_obstacles_observed, (side - 1) // 2, num_rays)
+        return cls(num_neighbours, num_obstacles_observed, (side - 1) // 2, num_rays, **flags)
+
+    @property
+    def _flag(self) -> tuple:
+        return (1,) if self.sensor_faults else (0,)
+
+    @property
+    def neighbour_shapes(self) -> NeighbourSlot:
+        """Trailing shape of each field of one neighbour slot."""
+        return NeighbourSlot(rel_pos=(3,), rel_vel=(3,), visible=(), missing=self._flag)
+
+    @property
+    def obstacle_shapes(self) -> ObstacleSlot:
+        """Trailing shape of each field of one obstacle slot."""
+        return ObstacleSlot(to_surface=(2,), surface=(), above=(), radius=(), visible=(),
+                            velocity=(2,) if self.obstacle_velocity else (0,),
+                            missing=self._flag)
 
     @property
     def shapes(self) -> ObsBlocks:
@@ -132,9 +163,10 @@ class ObsLayout:
         return ObsBlocks(
             position=(3,), velocity=(3,), target_vector=(3,), target_direction=(3,),
             target_distance=(), time_left=(),
-            neighbours=(self.num_neighbours, _width(_NEIGHBOUR_SHAPES)),
-            obstacles=(self.num_obstacles_observed, _width(_OBSTACLE_SHAPES)),
-            patch=(side * side,), rays=(self.num_rays,))
+            neighbours=(self.num_neighbours, _width(self.neighbour_shapes)),
+            obstacles=(self.num_obstacles_observed, _width(self.obstacle_shapes)),
+            patch=(side * side,), rays=(self.num_rays,),
+            ray_missing=(self.num_rays if self.sensor_faults else 0,))
 
     def slices(self) -> dict[str, slice]:
         """Block name (an `ObsBlocks` field) -> its slice of the last axis; they tile [0, size)."""
@@ -152,27 +184,27 @@ class ObsLayout:
         """Blocks (..., *shape of each) of obs (..., size); numpy in, numpy out."""
         return _split(obs, self.shapes)
 
-    @staticmethod
-    def encode_slots(fields: NeighbourSlot | ObstacleSlot) -> jax.Array:
-        """(..., 7) neighbour or (..., 6) obstacle slots from their fields (..., *shape)."""
-        return _join(fields, _SLOT_SHAPES[type(fields)])
+    def encode_slots(self, fields: NeighbourSlot | ObstacleSlot) -> jax.Array:
+        """(..., k) neighbour or (..., l) obstacle slots from their fields (..., *shape)."""
+        shapes = (self.neighbour_shapes if isinstance(fields, NeighbourSlot)
+                  else self.obstacle_shapes)
+        return _join(fields, shapes)
 
-    @staticmethod
-    def neighbour_fields(neighbours: jax.Array) -> NeighbourSlot:
-        """The fields (..., K, *shape) of the neighbours block (..., K, 7)."""
-        return _split(neighbours, _NEIGHBOUR_SHAPES)
+    def neighbour_fields(self, neighbours: jax.Array) -> NeighbourSlot:
+        """The fields (..., K, *shape) of the neighbours block (..., K, k)."""
+        return _split(neighbours, self.neighbour_shapes)
 
-    @staticmethod
-    def obstacle_fields(obstacles: jax.Array) -> ObstacleSlot:
-        """The fields (..., L, *shape) of the obstacles block (..., L, 6)."""
-        return _split(obstacles, _OBSTACLE_SHAPES)
+    def obstacle_fields(self, obstacles: jax.Array) -> ObstacleSlot:
+        """The fields (..., L, *shape) of the obstacles block (..., L, l)."""
+        return _split(obstacles, self.obstacle_shapes)
 
 
 class ObsView(NamedTuple):
     """One UAV's observation decoded back to SI units (laid out by `ObsLayout`, described in
     UAVEnv's docstring).
 
-    Shapes for obs (..., obs_size); K neighbour slots, L obstacle slots.
+    Shapes for obs (..., obs_size); K neighbour slots, L obstacle slots. The velocity and
+    missing fields are zero (False) where the layout does not carry them.
     """
 
     pos: jax.Array  # (..., 3) m
@@ -182,21 +214,30 @@ class ObsView(NamedTuple):
     nb_rel_pos: jax.Array  # (..., K, 3) m, other UAV minus this one
     nb_rel_vel: jax.Array  # (..., K, 3) m/s
     nb_visible: jax.Array  # (..., K) bool
+    nb_missing: jax.Array  # (..., K) bool: the slot's return was dropped
     ob_to_surface: jax.Array  # (..., L, 2) m, horizontal vector to the nearest surface point
     ob_surface: jax.Array  # (..., L) m, signed horizontal distance to the surface
     ob_above: jax.Array  # (..., L) m, obstacle height minus own altitude
     ob_radius: jax.Array  # (..., L) m
     ob_centre: jax.Array  # (..., L, 2) m, horizontal position of the axis relative to the UAV
+    ob_vel: jax.Array  # (..., L, 2) m/s, the obstacle's horizontal velocity
     ob_visible: jax.Array  # (..., L) bool
+    ob_missing: jax.Array  # (..., L) bool
     coverage_patch: jax.Array  # (..., P * P) 1 = covered or outside the arena
     rays: jax.Array  # (..., R) m, free horizontal distance along each range ray
+    ray_missing: jax.Array  # (..., R) bool
 
 
-def decode_obs(obs: jax.Array, params: EnvParams, num_neighbours: int,
-               num_obstacles_observed: int, num_rays: int) -> ObsView:
-    """Split and unscale obs (..., obs_size) into an `ObsView` (the coverage patch is the
-    rest of obs_size, so its size need not be given)."""
-    layout = ObsLayout.from_size(obs.shape[-1], num_neighbours, num_obstacles_observed, num_rays)
+def _flag(field: jax.Array, lead: tuple) -> jax.Array:
+    """A missing field (..., 1) as bool (...), or all False where the layout has none."""
+    return field[..., 0] > 0.5 if field.shape[-1] else jnp.zeros(lead, bool)
+
+
+def decode_obs(obs: jax.Array, params: EnvParams, layout: ObsLayout) -> ObsView:
+    """Split and unscale obs (..., layout.size) into an `ObsView`."""
+    if obs.shape[-1] != layout.size:
+        raise ValueError(f"decode_obs: observations of {obs.shape[-1]} numbers, the layout has "
+                         f"{layout.size}")
     b = layout.decode(obs)
     nb, ob = layout.neighbour_fields(b.neighbours), layout.obstacle_fields(b.obstacles)
     pos_scale = jnp.stack([params.arena_size / 2, params.arena_size / 2, params.ceiling / 2])
@@ -207,6 +248,8 @@ def decode_obs(obs: jax.Array, params: EnvParams, num_neighbours: int,
     # UAV is inside the cylinder's footprint (surface < 0, flying over it).
     to_axis = to_surface / jnp.sqrt(jnp.sum(to_surface ** 2, -1, keepdims=True) + 1e-12) \
         * jnp.where(surface < 0, -1.0, 1.0)[..., None]
+    ob_vel = (ob.velocity * params.max_speed_h if ob.velocity.shape[-1]
+              else jnp.zeros(ob.surface.shape + (2,)))
     return ObsView(
         pos=(b.position + 1.0) * pos_scale,
         vel=b.velocity * vel_scale,
@@ -215,12 +258,17 @@ def decode_obs(obs: jax.Array, params: EnvParams, num_neighbours: int,
         nb_rel_pos=nb.rel_pos * r,
         nb_rel_vel=nb.rel_vel * params.max_speed_h,
         nb_visible=nb.visible > 0.5,
+        nb_missing=_flag(nb.missing, nb.visible.shape),
         ob_to_surface=to_surface,
         ob_surface=surface,
         ob_above=ob.above * params.ceiling,
         ob_radius=ob.radius * r,
         ob_centre=to_axis * (surface + ob.radius * r)[..., None],
+        ob_vel=ob_vel,
         ob_visible=ob.visible > 0.5,
+        ob_missing=_flag(ob.missing, ob.visible.shape),
         coverage_patch=b.patch,
         rays=b.rays * r,
+        ray_missing=(b.ray_missing > 0.5 if b.ray_missing.shape[-1]
+                     else jnp.zeros(b.rays.shape, bool)),
     )

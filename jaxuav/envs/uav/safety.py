@@ -15,7 +15,9 @@ with b = shield.braking * max_accel the deceleration counted on and m the hazard
 after this step the UAV is d - n·v' dt away and still able to stop short of the margin
 (a braking-envelope, discrete-time control-barrier condition). Hazards: the ground
 (n = down, d = altitude), the ceiling, each visible obstacle slot the UAV is below the top of
-(horizontal n to its axis, d = distance to its surface grown by uav_radius), the top of each
+(horizontal n to its axis, d = distance to its surface grown by uav_radius; for a moving
+obstacle, an intruder, the constraint is taken in its frame: n · v' <= n · u + s(d), u its
+observed velocity), the top of each
 visible obstacle the UAV is above and near (n = down, d = height above its top), each range
 ray that sees a taller obstacle (n = the ray, d = its free distance; rays that end at a side
 wall are left out: the geofence stops a UAV there, it does not crash it), and each
@@ -28,7 +30,13 @@ nothing is returned unchanged), then turned back into an action and clipped to [
 Guarantee and its limits. For one static hazard in view, with the braking authority b
 available along n after the clip (b <= max_accel; the box [-1, 1]^3 gives at least max_accel
 along any direction) and no disturbance larger than (1 - braking) * max_accel, the UAV never
-comes closer than the margin. It cannot prevent: hazards it does not see (outside the sensing
+comes closer than the margin. For one hazard moving at a constant velocity u, the same holds in
+its frame, where it is static, as long as the UAV can also fly the velocity the constraint asks
+for: n · v' <= n · u + s(d) needs the UAV to recede at n · u - s(d) when the hazard closes
+faster than s(d), which is impossible once that exceeds the speed limit max_speed_h (an
+intruder faster than the UAV, head on), or when the correction is more than one step's
+max_accel dt from v and the hazard is already near; and it holds only while the intruder is in
+an obstacle slot (a range ray sees it as a static wall). It cannot prevent: hazards it does not see (outside the sensing
 radius, or between range rays beyond the L nearest obstacle slots); several constraints that
 cannot all be met within the action box (it then brakes as hard as the box allows);
 neighbours that accelerate toward it, or two filtered UAVs that swerve the same way; gusts
@@ -119,8 +127,7 @@ def _wall_distance(pos_h: jax.Array, rays: jax.Array, size) -> jax.Array:
 
 def _constraints(obs: jax.Array, params: EnvParams, shield: ShieldParams, layout: ObsLayout):
     """(normals (N, C, 3), limits (N, C), active (N, C) bool, cause index (C,))."""
-    o = decode_obs(obs, params, layout.num_neighbours, layout.num_obstacles_observed,
-                   layout.num_rays)
+    o = decode_obs(obs, params, layout)
     n_uav = obs.shape[0]
     b = shield.braking * params.max_accel
 
@@ -144,7 +151,11 @@ def _constraints(obs: jax.Array, params: EnvParams, shield: ShieldParams, layout
         to_axis = jnp.concatenate([axis_h, jnp.zeros_like(axis_h[..., :1])], -1)
         gap = o.ob_surface - params.uav_radius
         beside = o.ob_visible & (o.ob_above > -shield.top_clearance) & (o.ob_surface > 0)
-        add(to_axis, speed(gap, shield.obstacle_margin), beside, "obstacle")
+        # In the obstacle's frame (it moves at ob_vel, 0 for a building): n · (v' - u) <= s(d).
+        closing = speed(gap, shield.obstacle_margin)
+        if layout.obstacle_velocity:
+            closing = closing + jnp.sum(axis_h * o.ob_vel, -1)
+        add(to_axis, closing, beside, "obstacle")
         below = o.ob_visible & (o.ob_above <= 0) & (
             gap < shield.obstacle_margin + shield.top_clearance)
         add(down, speed(-o.ob_above, shield.top_margin), below, "top")
@@ -172,8 +183,7 @@ def safety_filter(obs: jax.Array, action: jax.Array, params: EnvParams, shield: 
     info): info["intervened"] (N,) bool, info["change"] (N,) norm of the action change,
     info["cause"] (N, len(CAUSES)) bool: which kinds of hazard the asked-for action violated."""
     clean = sanitise_action(action).action
-    o = decode_obs(obs, params, layout.num_neighbours, layout.num_obstacles_observed,
-                   layout.num_rays)
+    o = decode_obs(obs, params, layout)
     accel_dt = params.max_accel * params.dt
     v_nominal = o.vel + clean * accel_dt
     normals, limits, active, causes = _constraints(obs, params, shield, layout)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -84,15 +85,82 @@ def _take(values: jax.Array, idx: jax.Array, mask: jax.Array) -> jax.Array:
     return jnp.where(mask[(...,) + trailing], out, 0.0)
 
 
+class Faults(NamedTuple):
+    """One step's sensor faults for N UAVs (see EnvParams): additive Gaussian noise in SI units
+    and the returns dropped. M counts the intruders too."""
+
+    own_pos: jax.Array  # (N, 3) m
+    own_vel: jax.Array  # (N, 3) m/s
+    nb_pos: jax.Array  # (N, K, 3) m
+    nb_vel: jax.Array  # (N, K, 3) m/s
+    ob_pos: jax.Array  # (N, M, 2) m, on every obstacle's axis as this UAV sees it
+    ob_vel: jax.Array  # (N, L, 2) m/s
+    ray: jax.Array  # (N, R) m
+    nb_drop: jax.Array  # (N, K) bool
+    ob_drop: jax.Array  # (N, L) bool
+    ray_drop: jax.Array  # (N, R) bool
+
+
+_NOISE = ("noise_own_pos", "noise_own_vel", "noise_neighbour_pos", "noise_neighbour_vel",
+          "noise_obstacle_pos", "noise_obstacle_vel", "noise_ray")
+_DROPOUT = ("dropout_neighbour", "dropout_obstacle", "dropout_ray")
+
+
+def faults_on(params: EnvParams) -> jax.Array:
+    """() bool: any sensor noise or dropout is set."""
+    return functools.reduce(jnp.logical_or, [jnp.asarray(getattr(params, k)) > 0
+                                             for k in _NOISE + _DROPOUT])
+
+
+def draw_faults(key: jax.Array, params: EnvParams, n: int, m: int, layout: ObsLayout) -> Faults:
+    """One step's faults: every noise and dropout independent, per UAV and entry."""
+    k, l_, r = layout.num_neighbours, layout.num_obstacles_observed, layout.num_rays
+    noise_shapes = [(n, 3), (n, 3), (n, k, 3), (n, k, 3), (n, m, 2), (n, l_, 2), (n, r)]
+    drop_shapes = [(n, k), (n, l_), (n, r)]
+    keys = jax.random.split(key, len(noise_shapes) + len(drop_shapes))
+    noise = [getattr(params, name) * jax.random.normal(kk, shape)
+             for name, kk, shape in zip(_NOISE, keys, noise_shapes)]
+    drops = [jax.random.uniform(kk, shape) < getattr(params, name)
+             for name, kk, shape in zip(_DROPOUT, keys[len(noise_shapes):], drop_shapes)]
+    return Faults(*noise, *drops)
+
+
 def observe(state: EnvState, params: EnvParams, layout: ObsLayout) -> jax.Array:
-    """(N, layout.size) float32 local observations; see UAVEnv's docstring for every entry."""
+    """(N, layout.size) float32 local observations as sensed now (the delay is the env's).
+
+    Fault-free unless a noise or dropout of params is set; then this step's faults are drawn
+    from the episode's sensor key folded with the step count, so the same state always gives
+    the same observation (the critic's global state and the safety filter see what the actors
+    see). With faults off it is exactly the fault-free observation.
+    """
+    clean = _sense(state, params, layout, None)
+    if state.sensor_key is None:
+        return clean
+    m = state.obstacles.shape[0]
+
+    def faulty(_):
+        key = jax.random.fold_in(jax.random.wrap_key_data(state.sensor_key), state.t)
+        return _sense(state, params, layout, draw_faults(key, params, state.pos.shape[0], m,
+                                                         layout))
+
+    # The fault-free observation is computed outside the conditional, as without faults, so
+    # that with every fault off it is the same program's result, bit for bit.
+    return jax.lax.cond(faults_on(params), faulty, lambda c: c, clean)
+
+
+def _sense(state: EnvState, params: EnvParams, layout: ObsLayout, faults: Faults | None
+           ) -> jax.Array:
+    """The observation; see UAVEnv's docstring for every entry. faults None: fault-free."""
     n = state.pos.shape[0]
     half_arena = params.arena_size / 2.0
     pos_scale = jnp.stack([half_arena, half_arena, params.ceiling / 2.0])
     vel_scale = jnp.stack([params.max_speed_h, params.max_speed_h, params.max_speed_v])
     flying = state.flying
+    own_pos, own_vel = state.pos, state.vel
+    if faults is not None:
+        own_pos, own_vel = own_pos + faults.own_pos, own_vel + faults.own_vel
 
-    to_target = state.target - state.pos
+    to_target = state.target - own_pos
     target_dist = norm(to_target, 1e-9)[:, None]
 
     # Other UAVs: only flying ones within the sensing radius, nearest first.
@@ -100,14 +168,23 @@ def observe(state: EnvState, params: EnvParams, layout: ObsLayout) -> jax.Array:
     dist = norm(rel, 1e-9)
     visible = flying[None, :] & ~jnp.eye(n, dtype=bool) & (dist < params.sensing_radius)
     idx, mask = _nearest(dist, visible, layout.num_neighbours)
-    neighbours = ObsLayout.encode_slots(NeighbourSlot(
-        rel_pos=_take(rel / params.sensing_radius, idx, mask),
-        rel_vel=_take((state.vel[None, :, :] - state.vel[:, None, :]) / params.max_speed_h, idx,
-                      mask),
-        visible=mask.astype(jnp.float32)))
+    # (Scaled before the gather, as always: the fault-free branch is today's arithmetic.)
+    nb_pos = _take(rel / params.sensing_radius, idx, mask)
+    nb_vel = _take((state.vel[None, :, :] - state.vel[:, None, :]) / params.max_speed_h, idx,
+                   mask)
+    if faults is not None:
+        nb_pos = nb_pos + faults.nb_pos / params.sensing_radius
+        nb_vel = nb_vel + faults.nb_vel / params.max_speed_h
+    neighbours = NeighbourSlot(rel_pos=nb_pos, rel_vel=nb_vel,
+                               visible=mask.astype(jnp.float32),
+                               missing=jnp.zeros(mask.shape + layout.neighbour_shapes.missing))
+    if faults is not None:
+        neighbours = _drop(neighbours, faults.nb_drop)
 
     # Obstacles: horizontal vector to the nearest point of each cylinder's surface.
     centre = state.obstacles[None, :, :2] - state.pos[:, None, :2]  # (N, M, 2)
+    if faults is not None:
+        centre = centre + faults.ob_pos
     centre_dist = norm(centre, 1e-9)
     radius = jnp.broadcast_to(state.obstacles[None, :, 2], centre_dist.shape)
     surface = centre_dist - radius  # (N, M) m, negative inside
@@ -118,26 +195,67 @@ def observe(state: EnvState, params: EnvParams, layout: ObsLayout) -> jax.Array:
     # still listed if slots remain), so low buildings flown over never hide a tall one ahead.
     rank = surface + jnp.where(above < -params.overfly_margin, 2.0 * params.sensing_radius, 0.0)
     o_idx, o_mask = _nearest(rank, in_range, layout.num_obstacles_observed)
-    obstacles = ObsLayout.encode_slots(ObstacleSlot(
+    slot_shape = o_mask.shape
+    if layout.obstacle_velocity:
+        velocity = jnp.broadcast_to(obstacle_velocity(state)[None], (n,) + centre.shape[1:])
+        velocity = _take(velocity, o_idx, o_mask)
+        if faults is not None:
+            velocity = velocity + faults.ob_vel
+        velocity = velocity / params.max_speed_h
+    else:
+        velocity = jnp.zeros(slot_shape + (0,))
+    obstacles = ObstacleSlot(
         to_surface=_take(centre / centre_dist[..., None] * surface[..., None]
                          / params.sensing_radius, o_idx, o_mask),
         surface=_take(surface / params.sensing_radius, o_idx, o_mask),
         above=_take(above / params.ceiling, o_idx, o_mask),
         radius=_take(radius / params.sensing_radius, o_idx, o_mask),
-        visible=o_mask.astype(jnp.float32)))
+        visible=o_mask.astype(jnp.float32),
+        velocity=velocity,
+        missing=jnp.zeros(slot_shape + layout.obstacle_shapes.missing))
+    if faults is not None:
+        obstacles = _drop(obstacles, faults.ob_drop)
+
+    rays = range_rays(state, params, layout.num_rays)
+    ray_missing = jnp.zeros((n, layout.shapes.ray_missing[0]))
+    if faults is not None:
+        rays = jnp.clip(rays + faults.ray / params.sensing_radius, 0.0, 1.0)
+        rays = jnp.where(faults.ray_drop, 0.0, rays)
+        if layout.sensor_faults:
+            ray_missing = faults.ray_drop.astype(jnp.float32)
 
     return layout.encode(ObsBlocks(
-        position=state.pos / pos_scale - 1.0,
-        velocity=state.vel / vel_scale,
+        position=own_pos / pos_scale - 1.0,
+        velocity=own_vel / vel_scale,
         target_vector=to_target / pos_scale,
         target_direction=to_target / target_dist,
         target_distance=target_dist[:, 0] / params.arena_size,
         time_left=jnp.broadcast_to(1.0 - state.t / params.max_steps, (n,)),
-        neighbours=neighbours,
-        obstacles=obstacles,
+        neighbours=layout.encode_slots(neighbours),
+        obstacles=layout.encode_slots(obstacles),
         patch=coverage.patch(state.covered, state.pos, params, layout.patch_half),
-        rays=range_rays(state, params, layout.num_rays),
+        rays=rays,
+        ray_missing=ray_missing,
     ))
+
+
+def _drop(slots, dropped: jax.Array):
+    """Slots (fields (N, S, ...)) with the dropped (N, S) ones zeroed and, where the layout
+    carries the flag, marked missing."""
+    def zero(x):
+        return jnp.where(dropped.reshape(dropped.shape + (1,) * (x.ndim - 2)), 0.0, x)
+
+    out = type(slots)(*(zero(x) for x in slots))
+    missing = jnp.broadcast_to(dropped[..., None], slots.missing.shape).astype(jnp.float32)
+    return out._replace(missing=missing)
+
+
+def obstacle_velocity(state: EnvState) -> jax.Array:
+    """(M + I, 2) m/s, horizontal velocity of every obstacle: 0 for the buildings."""
+    if state.intruder_vel is None:
+        return jnp.zeros((state.obstacles.shape[0], 2))
+    m = state.obstacles.shape[0] - state.intruder_vel.shape[0]
+    return jnp.concatenate([jnp.zeros((m, 2)), state.intruder_vel], 0)
 
 
 def global_state_from_obs(obs: jax.Array, state: EnvState) -> jax.Array:

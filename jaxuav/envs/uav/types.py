@@ -63,6 +63,36 @@ class EnvParams:
     obstacle_radius: tuple = (8.0, 18.0)
     obstacle_height: tuple = (15.0, 80.0)
 
+    # Intruders: non-cooperative traffic, read only by envs built with num_intruders > 0 (e.g.
+    # UAV-dynamic-v0). Each is a vertical cylinder (its protected volume, from the ground up to
+    # its height) that moves at a constant horizontal velocity and bounces off the ends of its
+    # band in x and off the arena's sides in y; it is sensed, ray-cast and collided with like an
+    # obstacle. Speed, heading, radius and height are drawn per intruder and scenario.
+    intruder_x: tuple = (55.0, 145.0)  # m, the band the intruders fly in (x)
+    intruder_speed: tuple = (3.0, 6.0)  # m/s
+    intruder_heading: float = 30.0  # deg: headings are drawn within this of +y or -y (crossing)
+    intruder_radius: tuple = (4.0, 6.0)  # m
+    intruder_height: tuple = (60.0, 60.0)  # m (the ceiling: it cannot be overflown)
+
+    # Sensor faults, read only by envs built with sensor_faults=True (e.g. UAV-noisy-v0); all
+    # off by default, and then the observation is exactly the fault-free one.
+    # Gaussian noise, standard deviations in SI units, drawn anew every step for every UAV:
+    noise_own_pos: float = 0.0  # m on the own position (so also on the vector to the target)
+    noise_own_vel: float = 0.0  # m/s on the own velocity
+    noise_neighbour_pos: float = 0.0  # m on each neighbour's relative position
+    noise_neighbour_vel: float = 0.0  # m/s on each neighbour's relative velocity
+    noise_obstacle_pos: float = 0.0  # m on each obstacle's axis position (horizontal)
+    noise_obstacle_vel: float = 0.0  # m/s on each observed obstacle velocity (moving worlds)
+    noise_ray: float = 0.0  # m on each range ray's free distance
+    # Dropout: each neighbour slot, obstacle slot and range ray is missing with this probability
+    # per step (zeroed and flagged missing).
+    dropout_neighbour: float = 0.0
+    dropout_obstacle: float = 0.0
+    dropout_ray: float = 0.0
+    # The observation a UAV acts on is the one sensed obs_delay steps ago (0: the current one);
+    # at most the env's max_delay. Before obs_delay steps have passed it is the first one.
+    obs_delay: int = 0
+
     # Reward constants (see UAVEnv docstring for the formulas).
     reward_weights: jax.Array = struct.field(
         default_factory=lambda: jnp.array([1.0, 1.0, 1.0])
@@ -83,7 +113,8 @@ class EnvState:
 
     pos (N, 3) m; vel (N, 3) m/s; target (N, 3) m; start (N, 3) m;
     arrived (N,) bool; crashed (N,) bool;
-    obstacles (M, 4): centre x, centre y, radius, height (m), vertical cylinders on the ground;
+    obstacles (M + I, 4): centre x, centre y, radius, height (m), vertical cylinders on the
+        ground; the last I are the intruders (they move, see intruder_vel);
     covered (G, G) bool: team coverage map, cell (i, j) spans x in [i, i+1)·cell, y in [j, j+1)·cell;
     t () int32: steps taken in this episode;
     vehicle: the state of a vehicle model the world flies instead of the point mass (e.g.
@@ -100,6 +131,10 @@ class EnvState:
     covered: jax.Array
     t: jax.Array
     vehicle: Any = None
+    intruder_vel: Any = None  # (I, 2) m/s of the intruders, obstacles[M:]; None: I = 0
+    sensor_key: Any = None  # uint32 key data the sensor faults of this episode are drawn from
+    obs_history: Any = None  # (D + 1, N, O) observations as sensed, now first: [j] is the one
+    #   of j steps ago (D = max_delay); None when D = 0
 
     @property
     def flying(self) -> jax.Array:

@@ -70,9 +70,11 @@ def test_global_state_contains_all_observations_and_agent_id(sized):
 
 
 LAYOUT_SHAPES = [(3, 3, 2, 16), (0, 0, 0, 0), (0, 3, 1, 5), (5, 0, 0, 0), (2, 8, 3, 0)]
+# (K, L, patch_half, R, obstacle_velocity, sensor_faults): the layouts of moving and faulty worlds
+FLAGGED_SHAPES = [(3, 3, 2, 16, True, True), (2, 1, 0, 4, False, True), (1, 2, 1, 0, True, False)]
 
 
-@pytest.mark.parametrize("shape", LAYOUT_SHAPES)
+@pytest.mark.parametrize("shape", LAYOUT_SHAPES + FLAGGED_SHAPES)
 def test_obs_layout_slices_tile_the_observation(shape):
     """The blocks' slices are in ObsBlocks order and tile [0, size) with no gap or overlap."""
     lay = ObsLayout(*shape)
@@ -84,16 +86,21 @@ def test_obs_layout_slices_tile_the_observation(shape):
         assert sl.stop - sl.start == int(np.prod(block_shape)), name
         stop = sl.stop
     assert stop == lay.size
-    k, l_, half, r = shape
-    env = UAVEnv(num_neighbours=k, num_obstacles_observed=l_, patch_half=half, num_rays=r)
+    k, l_, half, r = shape[:4]
+    moving, faults = (shape[4:] or (False, False))
+    env = UAVEnv(num_neighbours=k, num_obstacles_observed=l_, patch_half=half, num_rays=r,
+                 num_intruders=2 if moving else 0, sensor_faults=faults)
     assert env.obs_layout == lay and hash(env.obs_layout) == hash(lay)
     assert env.obs_size == lay.size
-    assert ObsLayout.from_size(lay.size, k, l_, r) == lay  # the patch is what is left over
+    flags = dict(obstacle_velocity=moving, sensor_faults=faults)
+    assert ObsLayout.from_size(lay.size, k, l_, r, **flags) == lay  # the patch is left over
     with pytest.raises(ValueError):
-        ObsLayout.from_size(lay.size + 1, k, l_, r)
+        ObsLayout.from_size(lay.size + 1, k, l_, r, **flags)
+    # The flags add exactly: 2 per obstacle slot (velocity); 1 per slot and 1 per ray (missing).
+    assert lay.size == ObsLayout(k, l_, half, r).size + 2 * l_ * moving + (k + l_ + r) * faults
 
 
-@pytest.mark.parametrize("shape", LAYOUT_SHAPES)
+@pytest.mark.parametrize("shape", LAYOUT_SHAPES + FLAGGED_SHAPES)
 def test_obs_layout_decode_inverts_encode(shape):
     lay = ObsLayout(*shape)
     rng = np.random.default_rng(0)
@@ -107,7 +114,7 @@ def test_obs_layout_decode_inverts_encode(shape):
         np.testing.assert_array_equal(getattr(back, name).reshape(lead + (-1,)), obs[..., sl])
     for fields, decode in [(lay.neighbour_fields(blocks.neighbours), lay.neighbour_fields),
                            (lay.obstacle_fields(blocks.obstacles), lay.obstacle_fields)]:
-        assert_trees_close(decode(np.asarray(ObsLayout.encode_slots(fields))), fields,
+        assert_trees_close(decode(np.asarray(lay.encode_slots(fields))), fields,
                            what=type(fields).__name__)
     with pytest.raises(ValueError):
         lay.decode(obs[..., 1:])
@@ -179,8 +186,9 @@ def test_neighbour_visibility(J, scene, params, env, status):
     slots = env.obs_layout.decode(obs).neighbours  # (N, K, 7)
 
     def slot(rel_pos, rel_vel):
-        return ObsLayout.encode_slots(NeighbourSlot(
-            rel_pos=np.array(rel_pos) / 50, rel_vel=np.array(rel_vel) / 12, visible=np.array(1.0)))
+        return env.obs_layout.encode_slots(NeighbourSlot(
+            rel_pos=np.array(rel_pos) / 50, rel_vel=np.array(rel_vel) / 12, visible=np.array(1.0),
+            missing=np.zeros(0)))
 
     uav1, uav3 = slot([30, 0, 0], [2, -2, 1]), slot([0, -20, 0], [-1, 0, 0])
     expected = [uav3, uav1] if status == "flying" else [uav1]  # nearest first
@@ -189,7 +197,7 @@ def test_neighbour_visibility(J, scene, params, env, status):
     # UAV 2 sees nobody (all others beyond 50 m in 3D).
     assert np.all(slots[2] == 0.0)
     # UAV 1 sees UAV 3 (36 m away) only while it flies.
-    of_1 = ObsLayout.neighbour_fields(slots[1])
+    of_1 = env.obs_layout.neighbour_fields(slots[1])
     sees = np.any(np.all(np.abs(of_1.rel_pos - np.array([-30, -20, 0]) / 50) < 1e-5, -1)
                   & (of_1.visible == 1))
     assert sees == (status == "flying")
@@ -200,9 +208,10 @@ def test_obstacle_visibility(J, scene, params, env):
                  1: [170, 100, 10, 40]}  # surface 60 m away: not visible
     s = scene(pos={0: [100, 100, 30]}, obstacles=obstacles)
     slots = env.obs_layout.decode(np.asarray(J.observe(s, params))[0]).obstacles  # (L, 6)
-    expected = ObsLayout.encode_slots(ObstacleSlot(
+    expected = env.obs_layout.encode_slots(ObstacleSlot(
         to_surface=np.array([0, 30 / 50]), surface=np.array(30 / 50),
-        above=np.array((40 - 30) / 60), radius=np.array(10 / 50), visible=np.array(1.0)))
+        above=np.array((40 - 30) / 60), radius=np.array(10 / 50), visible=np.array(1.0),
+        velocity=np.zeros(0), missing=np.zeros(0)))
     np.testing.assert_allclose(slots[0], expected, atol=1e-5)
     assert np.all(slots[1:] == 0.0)
 
