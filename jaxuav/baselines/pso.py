@@ -17,6 +17,10 @@ call (one model key) and scores every particle, in every iteration, under that s
 gusts). Measured on UAV-windy-v0 (256 episodes), that crashed more (6.8% of UAVs; 5.5% with a
 2 m margin) than the mean wind (5.4%; 2.3% with the default 3 m margin): a plan tuned to one
 gust sample relies on that sample's luck.
+Intruders (UAV-dynamic-v0) are in the state it plans on, with their velocities, and the model
+moves them as the env does, so it predicts their paths exactly; it is not subject to sensor
+faults or delay (UAV-noisy-v0), which act on the UAVs' observations only, and so it is an
+upper reference there rather than a peer.
 
 Objective, for one plan a_{0..H-1} (each (N, 3) in [-1, 1]) from the current state s_0:
     J = sum_{t < H} discount^t * live_t * reward_t,

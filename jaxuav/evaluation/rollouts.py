@@ -111,8 +111,8 @@ def rollout_episode(env, policy_fn: Callable, key: jax.Array, params: Any,
     Runs num_steps steps (default params.max_steps), stopping the record where the episode ends.
     Returns (traj, final_state): traj["pos"] (T + 1, N, 3) m, start included; traj["arrived"],
     traj["crashed"] (T + 1, N) bool; traj["reward"] (T,) team reward; traj["components"] (T, 3)
-    r_time, r_safety, r_coverage (unweighted); traj["coverage"] (T,);
-    T = episode length. final_state is the EnvState at the end of the episode (numpy leaves).
+    r_time, r_safety, r_coverage (unweighted); traj["coverage"] (T,); in a world with intruders
+    traj["obstacles"] (T + 1, M + I, 4), the cylinders at every step; T = episode length. final_state is the EnvState at the end of the episode (numpy leaves).
     with_state: also pass the env's state to policy_fn (see the module docstring).
     """
     policy, carry = _as_recurrent(policy_fn, init_carry)
@@ -128,6 +128,8 @@ def rollout_episode(env, policy_fn: Callable, key: jax.Array, params: Any,
         "components": record["components"][:length],
         "coverage": record["coverage"][:length],
     }
+    if "obstacles" in record:
+        traj["obstacles"] = record["obstacles"][:length + 1]
     return traj, final
 
 
@@ -137,6 +139,7 @@ def _episode(env, policy: Partial, key: jax.Array, params: Any, init_carry: Any,
     k_reset, key = jax.random.split(key)
     obs, state = env.reset(k_reset, params)
     done = jnp.ones(env.num_agents, bool)
+    moving = getattr(state, "intruder_vel", None) is not None  # a world with intruders
 
     def step(loop, k):
         obs, state, carry, done, over = loop
@@ -153,6 +156,8 @@ def _episode(env, policy: Partial, key: jax.Array, params: Any, init_carry: Any,
                "components": jnp.where(over, 0.0, info["reward_components"][0]),
                "coverage": info["coverage"],
                "live": ~over}
+        if moving:
+            out["obstacles"] = new_state.obstacles
         over = over | info["terminated"] | info["truncated"]
         return (obs, new_state, carry, done, over), out
 
@@ -167,4 +172,6 @@ def _episode(env, policy: Partial, key: jax.Array, params: Any, init_carry: Any,
         "coverage": out["coverage"],
         "length": jnp.sum(out["live"]),
     }
+    if moving:
+        record["obstacles"] = jnp.concatenate([state.obstacles[None], out["obstacles"]])
     return record, final

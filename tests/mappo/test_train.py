@@ -14,6 +14,7 @@ from jaxuav.env import MultiAgentEnv
 from jaxuav.envs.rendezvous import RendezvousEnv
 from jaxuav.envs.uav import UAVEnv
 from jaxuav.networks import RecurrentCore, initial_hidden
+from jaxuav.networks.recurrent import stack_frames
 from jaxuav.policy import Policy
 from jaxuav.registry import make_env
 from jaxuav.train import Trainer, make_train
@@ -34,6 +35,8 @@ def smoke(*overrides):
     pytest.param("lstm", "none", 0, (), marks=pytest.mark.slow),
     pytest.param("lstm", "both", 16, (), marks=pytest.mark.slow),
     pytest.param("gru", "actor", 16, (), marks=pytest.mark.slow),
+    # Frame stacking: the window stored at each chunk start is the last 3 observations.
+    ("lstm", "none", 16, ("frames=4",)),
     # Weight conditioning (vector critic, ω in the inputs) with the safety filter in training.
     ("lstm", "critic", 16, ("weights=conditioned", "critic=local", "shield=train"))])
 def test_ppo_ratio_is_one_on_first_minibatch_across_episode_boundaries(cell, rnn, chunk, extra):
@@ -64,6 +67,32 @@ def test_hidden_state_after_reset_equals_initial(cell):
     np.testing.assert_allclose(np.asarray(out[k:, 1]), np.asarray(fresh[:, 1]), atol=1e-6)
     # Sequences without a reset keep their memory of h0.
     assert not np.allclose(np.asarray(out[k:, 0]), np.asarray(fresh[:, 0]), atol=1e-4)
+
+
+def test_frame_stacking_reads_the_last_k_inputs_and_nothing_before_a_reset():
+    T, B, D, k = 9, 2, 3, 4
+    xs = np.arange(T * B * D, dtype=np.float32).reshape(T, B, D) + 1.0
+    past = np.full((B, (k - 1) * D), -1.0, np.float32)  # the carried window of earlier steps
+    resets = np.zeros((T, B), bool)
+    resets[5, 1] = True
+    windows, (carry,) = stack_frames((jnp.asarray(past),), jnp.asarray(xs), jnp.asarray(resets))
+    for b in range(B):
+        history = [past[b, i * D:(i + 1) * D] for i in range(k - 1)]
+        for t in range(T):
+            if resets[t, b]:
+                history = [np.zeros(D, np.float32)] * (k - 1)
+            expected = np.concatenate(history[-(k - 1):] + [xs[t, b]])
+            np.testing.assert_array_equal(np.asarray(windows[t, b]), expected)
+            history.append(xs[t, b])
+        np.testing.assert_array_equal(np.asarray(carry[b]), np.concatenate(history[-(k - 1):]))
+    assert initial_hidden("stack", B, (k - 1) * D)[0].shape == (B, (k - 1) * D)
+
+
+def test_frame_stacking_needs_networks_without_a_recurrent_layer():
+    with pytest.raises(ConfigError, match='frames: frame stacking .* needs rnn = "none"'):
+        smoke("frames=3")
+    with pytest.raises(ConfigError, match="frames: must be >= 1"):
+        smoke("frames=0", "rnn=none")
 
 
 @pytest.mark.parametrize("cell", ["lstm", "gru"])

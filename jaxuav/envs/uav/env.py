@@ -52,10 +52,18 @@ class UAVEnv:
     `EnvParams` (`env.default_params`) and can change without recompiling.
 
     Shapes: N = num_uavs, M = num_obstacles, G = grid_size, K = num_neighbours,
-    L = num_obstacles_observed, P = 2 * patch_half + 1, R = num_rays.
+    L = num_obstacles_observed, P = 2 * patch_half + 1, R = num_rays, I = num_intruders,
+    D = max_delay. Three arguments switch on the moving, faulty world (all off by default, and
+    then the program is the static, fault-free one, bit for bit):
+      num_intruders  I moving cylinders after the M buildings (see "Intruders" below);
+      sensor_faults  the sensor noise and dropout of params (noise_*, dropout_*) may be set,
+                     and the observation carries missing flags;
+      max_delay      params.obs_delay may be up to D steps (a history of D + 1 observations
+                     is kept in the state).
 
     Observation (N, obs_size) float32, obs_size = 14 + 7 K + 6 L + P^2 + R (94 by default),
-    independent of N. `ObsLayout` (env.obs_layout) defines the layout: its slices, encode and
+    independent of N; + 2 L with intruders (each obstacle slot's velocity), + K + L + R with
+    sensor_faults (the missing flags). `ObsLayout` (env.obs_layout) defines the layout: its slices, encode and
     decode are the definition, and the indices and sizes below are checked against it by the
     tests. For each UAV, in order:
       [0:3]   own position: x / (S/2) - 1, y / (S/2) - 1, z / (H/2) - 1  (S arena side, H ceiling)
@@ -82,6 +90,30 @@ class UAVEnv:
               headings 2 pi k / R (k = 0: +x, counter-clockwise), to the first cylinder the UAV
               is below the top of (radius grown by uav_radius) or to a side wall; 1 = nothing
               within the sensing radius, 0 = touching or over a taller obstacle's footprint.
+      With intruders, each obstacle slot has 8 numbers: the 6 above, then the obstacle's
+              horizontal velocity / v_h (2; 0 for a building).
+      With sensor_faults, each neighbour and obstacle slot ends with a missing flag (1 = its
+              return was dropped this step: every other number of the slot is 0), and R ray
+              flags follow the rays (1 = dropped: the ray reads 0).
+
+    Sensor faults (params, with sensor_faults): Gaussian noise, drawn anew each step, on the
+    own position (noise_own_pos m, so also on the vector to the target) and velocity
+    (noise_own_vel m/s), on each neighbour slot's relative position and velocity, on each
+    obstacle's axis position as the UAV sees it (so on every number derived from it) and on
+    its velocity, and on each ray's free distance (clipped to [0, sensing radius]); dropout of
+    each neighbour slot, obstacle slot and ray with its probability. The faults of a step are
+    drawn from the episode's key folded with t, so a state always gives the same observation:
+    the centralised critic's global state is the joint observation as the UAVs sensed it.
+    Delay (max_delay > 0): every UAV acts on the observation sensed obs_delay steps ago (the
+    first one until obs_delay steps have passed).
+
+    Intruders (num_intruders > 0): obstacles[M:], vertical cylinders (ground to their height,
+    the protected volume of non-cooperative traffic) drawn per scenario anywhere in the band
+    intruder_x, with radius, height and speed from their ranges and a heading within
+    intruder_heading degrees of +y or -y; each moves at constant velocity, reflected at the
+    ends of intruder_x and at y = 0 and S. They are sensed, ray-cast, penalised in r_safety and
+    collided with as obstacles are, the collision taken over the step in the intruder's own
+    frame (crash cause "crash_intruder", a metric of its own). They may pass through buildings.
 
     Action (N, 3) float32 in [-1, 1]: acceleration command per axis, times `max_accel`. Non-finite
     entries are replaced by 0 and out-of-range ones clipped; both are counted in

@@ -135,10 +135,18 @@ def _episode_traces(traj: dict, state: EnvState, params: EnvParams, visible: boo
     steps = np.arange(pos.shape[0])
     phi = np.linspace(0.0, 2.0 * np.pi, RING_POINTS)
 
-    covered, obstacles = np.asarray(state.covered), np.asarray(state.obstacles)
+    covered, obstacles = np.asarray(state.covered), np.asarray(state.buildings)
     # plotly.js fails on a mesh without faces: leave out what there is none of.
     traces = ([_coverage_mesh(covered, size)] if covered.any() else []) + (
         [_obstacle_mesh(obstacles, ceiling)] if len(obstacles) else [])
+    if "obstacles" in traj:  # intruders: their tracks on the ground, and a mesh where they end
+        moving = np.asarray(traj["obstacles"])[:, len(obstacles):]
+        for j in range(moving.shape[1]):
+            traces.append(go.Scatter3d(
+                x=moving[:, j, 0], y=moving[:, j, 1], z=np.zeros(len(moving)), customdata=steps,
+                mode="lines", name=f"intruder {j} (its track; radius {moving[0, j, 2]:.1f} m)",
+                line=dict(color="firebrick", width=3, dash="dot"),
+                hovertemplate=f"intruder {j}, step %{{customdata}}<extra></extra>"))
     for i, colour in enumerate(colours):
         traces.append(go.Scatter3d(
             x=pos[:, i, 0], y=pos[:, i, 1], z=pos[:, i, 2], customdata=steps, mode="lines",

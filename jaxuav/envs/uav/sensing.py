@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import math
 from typing import NamedTuple
 
 import jax
@@ -113,39 +114,61 @@ def faults_on(params: EnvParams) -> jax.Array:
 
 
 def draw_faults(key: jax.Array, params: EnvParams, n: int, m: int, layout: ObsLayout) -> Faults:
-    """One step's faults: every noise and dropout independent, per UAV and entry."""
+    """One step's faults: every noise and dropout independent, per UAV and entry. (One normal
+    and one uniform draw for them all: on CPU each PRNG call is a loop of its own.)"""
+    k_noise, k_drop = jax.random.split(key)
+    noise_shapes, drop_shapes = _fault_shapes(n, m, layout)
+    normal = _pieces(jax.random.normal(k_noise, (sum(map(math.prod, noise_shapes)),)),
+                     noise_shapes)
+    uniform = _pieces(jax.random.uniform(k_drop, (sum(map(math.prod, drop_shapes)),)),
+                      drop_shapes)
+    return Faults(*[getattr(params, name) * z for name, z in zip(_NOISE, normal)],
+                  *[u < getattr(params, name) for name, u in zip(_DROPOUT, uniform)])
+
+
+def no_faults(n: int, m: int, layout: ObsLayout) -> Faults:
+    """Faults that change nothing (zero noise, nothing dropped)."""
+    noise_shapes, drop_shapes = _fault_shapes(n, m, layout)
+    return Faults(*[jnp.zeros(s) for s in noise_shapes],
+                  *[jnp.zeros(s, bool) for s in drop_shapes])
+
+
+def _fault_shapes(n: int, m: int, layout: ObsLayout) -> tuple[list, list]:
+    """The shapes of `Faults`' noise fields and of its dropout fields, in field order."""
     k, l_, r = layout.num_neighbours, layout.num_obstacles_observed, layout.num_rays
-    noise_shapes = [(n, 3), (n, 3), (n, k, 3), (n, k, 3), (n, m, 2), (n, l_, 2), (n, r)]
-    drop_shapes = [(n, k), (n, l_), (n, r)]
-    keys = jax.random.split(key, len(noise_shapes) + len(drop_shapes))
-    noise = [getattr(params, name) * jax.random.normal(kk, shape)
-             for name, kk, shape in zip(_NOISE, keys, noise_shapes)]
-    drops = [jax.random.uniform(kk, shape) < getattr(params, name)
-             for name, kk, shape in zip(_DROPOUT, keys[len(noise_shapes):], drop_shapes)]
-    return Faults(*noise, *drops)
+    return ([(n, 3), (n, 3), (n, k, 3), (n, k, 3), (n, m, 2), (n, l_, 2), (n, r)],
+            [(n, k), (n, l_), (n, r)])
+
+
+def _pieces(flat: jax.Array, shapes: list) -> list[jax.Array]:
+    """flat (sum of sizes,) cut into consecutive arrays of the given shapes."""
+    out, start = [], 0
+    for shape in shapes:
+        out.append(flat[start:start + math.prod(shape)].reshape(shape))
+        start += math.prod(shape)
+    return out
 
 
 def observe(state: EnvState, params: EnvParams, layout: ObsLayout) -> jax.Array:
     """(N, layout.size) float32 local observations as sensed now (the delay is the env's).
 
-    Fault-free unless a noise or dropout of params is set; then this step's faults are drawn
-    from the episode's sensor key folded with the step count, so the same state always gives
-    the same observation (the critic's global state and the safety filter see what the actors
-    see). With faults off it is exactly the fault-free observation.
+    An env without sensor faults (state.sensor_key None) observes exactly as it always has.
+    With them, this step's faults are drawn from the episode's sensor key folded with the step
+    count, so the same state always gives the same observation (the critic's global state and
+    the safety filter see what the actors see); with every fault of params off they are zero
+    and the observation equals the fault-free one.
     """
-    clean = _sense(state, params, layout, None)
     if state.sensor_key is None:
-        return clean
-    m = state.obstacles.shape[0]
+        return _sense(state, params, layout, None)
+    n, m = state.pos.shape[0], state.obstacles.shape[0]
 
-    def faulty(_):
+    def draw():
         key = jax.random.fold_in(jax.random.wrap_key_data(state.sensor_key), state.t)
-        return _sense(state, params, layout, draw_faults(key, params, state.pos.shape[0], m,
-                                                         layout))
+        return draw_faults(key, params, n, m, layout)
 
-    # The fault-free observation is computed outside the conditional, as without faults, so
-    # that with every fault off it is the same program's result, bit for bit.
-    return jax.lax.cond(faults_on(params), faulty, lambda c: c, clean)
+    # Only the draws are conditional: the observation is computed once either way.
+    faults = jax.lax.cond(faults_on(params), draw, lambda: no_faults(n, m, layout))
+    return _sense(state, params, layout, faults)
 
 
 def _sense(state: EnvState, params: EnvParams, layout: ObsLayout, faults: Faults | None

@@ -137,6 +137,13 @@ class EnvState:
     #   of j steps ago (D = max_delay); None when D = 0
 
     @property
+    def buildings(self) -> jax.Array:
+        """(M, 4) the obstacles that stand still: all but the intruders."""
+        if self.intruder_vel is None:
+            return self.obstacles
+        return self.obstacles[:self.obstacles.shape[0] - self.intruder_vel.shape[0]]
+
+    @property
     def flying(self) -> jax.Array:
         """(N,) bool: UAVs still in play."""
         return ~(self.arrived | self.crashed)

@@ -42,6 +42,20 @@ def _draw_cylinder(ax, x: float, y: float, r: float, h: float, colour: str, alph
             lw=0.8)
 
 
+def _draw_intruders(ax3, top, cylinders: np.ndarray, first: int, ceiling: float) -> None:
+    """The intruders' tracks (dotted, on the ground) and their cylinders at the end (red);
+    cylinders (T + 1, M + I, 4), the intruders from index `first`."""
+    for j in range(first, cylinders.shape[1]):
+        x, y, r, h = cylinders[-1, j]
+        track = cylinders[:, j, :2]
+        top.plot(track[:, 0], track[:, 1], color="firebrick", lw=1.0, ls=":")
+        top.add_patch(Circle((x, y), r, facecolor="firebrick", edgecolor="black", alpha=0.5,
+                             lw=0.8))
+        ax3.plot(track[:, 0], track[:, 1], np.zeros(len(track)), color="firebrick", lw=1.0,
+                 ls=":")
+        _draw_cylinder(ax3, x, y, r, min(h, ceiling), "firebrick", 0.25)
+
+
 def plot_episode(traj: dict, state: EnvState, params: EnvParams, path: str | Path,
                  title: str = "") -> Path:
     """Save a two-panel figure of one episode to path (PNG); returns the path.
@@ -51,12 +65,14 @@ def plot_episode(traj: dict, state: EnvState, params: EnvParams, path: str | Pat
     Left: 3D trajectories, starts (o), targets (*) with the arrival radius, cylinders (tan: low
     enough to overfly, grey: taller, drawn up to the ceiling), crashes (x). Right: top view with the
     covered cells shaded, obstacles as circles (with their height in m) and the same paths.
+    With traj["obstacles"] (a world with intruders) the intruders are drawn red where they
+    ended, with their tracks dotted.
     """
     pos = np.asarray(traj["pos"])
     crashed = np.asarray(state.crashed)
     arrived = np.asarray(state.arrived)
     target = np.asarray(state.target)
-    obstacles = np.asarray(state.obstacles)
+    obstacles = np.asarray(state.buildings)
     covered = np.asarray(state.covered)
     size, ceiling = float(params.arena_size), float(params.ceiling)
     radius = float(params.arrival_radius)
@@ -78,6 +94,8 @@ def plot_episode(traj: dict, state: EnvState, params: EnvParams, path: str | Pat
         top.add_patch(Circle((x, y), r, facecolor=colour, edgecolor="black", alpha=0.6, lw=0.8))
         top.annotate(f"{h:.0f}", (x, y), ha="center", va="center", fontsize=7)
 
+    if "obstacles" in traj:  # intruders: their tracks, and where they were at the end
+        _draw_intruders(ax3, top, np.asarray(traj["obstacles"]), len(obstacles), ceiling)
     phi = np.linspace(0.0, 2.0 * np.pi, 30)
     for i, colour in enumerate(colours):
         p = pos[:, i]
@@ -125,7 +143,8 @@ def animate_episode(traj: dict, state: EnvState, params: EnvParams, path: str | 
     traj and state as for plot_episode. Each frame (every `every`-th step, plus the last) shows
     the obstacles (circles), the targets (*) with their arrival radius, every UAV at its current
     position with a trail of its last `trail` frames, arrived UAVs ringed in green and crashed
-    ones marked x in red; the title gives the step and the coverage so far.
+    ones marked x in red, and the intruders (red) where they are at that step; the title
+    gives the step and the coverage so far.
     """
     from matplotlib.animation import FuncAnimation, PillowWriter
 
@@ -134,7 +153,8 @@ def animate_episode(traj: dict, state: EnvState, params: EnvParams, path: str | 
     crashed = np.asarray(traj["crashed"])
     coverage = np.asarray(traj["coverage"])
     target = np.asarray(state.target)
-    obstacles = np.asarray(state.obstacles)
+    obstacles = np.asarray(state.buildings)
+    moving = np.asarray(traj["obstacles"])[:, len(obstacles):] if "obstacles" in traj else None
     size, ceiling = float(params.arena_size), float(params.ceiling)
     radius = float(params.arrival_radius)
     steps = pos.shape[0] - 1
@@ -151,6 +171,9 @@ def animate_episode(traj: dict, state: EnvState, params: EnvParams, path: str | 
     for i, colour in enumerate(colours):
         ax.scatter(*target[i, :2], color=colour, marker="*", s=140, edgecolor="black", zorder=3)
         ax.add_patch(Circle(target[i, :2], radius, fill=False, edgecolor=colour, ls="--"))
+    intruders = [] if moving is None else [
+        ax.add_patch(Circle(tuple(c[:2]), c[2], facecolor="firebrick", edgecolor="black",
+                            alpha=0.5, lw=0.8)) for c in moving[0]]
     trails = [ax.plot([], [], color=c, lw=1.5, alpha=0.7)[0] for c in colours]
     dots = ax.scatter(pos[0, :, 0], pos[0, :, 1], c=colours, s=40, zorder=4, edgecolor="black")
     rings = ax.scatter([], [], facecolor="none", edgecolor="green", s=160, lw=2, zorder=5)
@@ -165,13 +188,15 @@ def animate_episode(traj: dict, state: EnvState, params: EnvParams, path: str | 
         for i, line in enumerate(trails):
             line.set_data(pos[start:t + 1, i, 0], pos[start:t + 1, i, 1])
         dots.set_offsets(pos[t, :, :2])
+        for j, patch in enumerate(intruders):
+            patch.set_center(tuple(moving[t, j, :2]))
         done_a, done_c = arrived[t], crashed[t]
         rings.set_offsets(pos[t, done_a, :2] if done_a.any() else np.empty((0, 2)))
         crosses.set_offsets(pos[t, done_c, :2] if done_c.any() else np.empty((0, 2)))
         cov = float(coverage[t - 1]) if t > 0 and len(coverage) else 0.0
         title.set_text(f"step {t}/{steps}  coverage {cov:.0%}  "
                        f"arrived {int(done_a.sum())}/{n}  crashed {int(done_c.sum())}")
-        return [*trails, dots, rings, crosses, title]
+        return [*trails, *intruders, dots, rings, crosses, title]
 
     anim = FuncAnimation(fig, draw, frames=frames, blit=False)
     path = Path(path)

@@ -146,3 +146,24 @@ def test_the_reference_controller_reads_intruder_velocities_and_stays_bounded():
     obs, _ = env.reset(jax.random.key(0), params)
     a = reference_action(obs, params, env.obs_layout)
     assert a.shape == (env.num_uavs, 3) and bool(jnp.all(jnp.abs(a) <= 1.0))
+
+
+def test_an_episode_records_where_the_intruders_flew_and_the_pictures_show_them(tmp_path):
+    from jaxuav.baselines import reference_policy
+    from jaxuav.envs.uav.replay import write_replay_html
+    from jaxuav.envs.uav.viewer import animate_episode, plot_episode
+    from jaxuav.evaluation import rollout_episode
+
+    env, params = registry.make("UAV-dynamic-v0", num_obstacles=2)
+    params = params.replace(max_steps=30)
+    traj, final = rollout_episode(env, reference_policy(env, params), jax.random.key(0), params)
+    cylinders = traj["obstacles"]
+    assert cylinders.shape == (traj["pos"].shape[0], 2 + 3, 4)
+    assert np.all(cylinders[:, :2] == cylinders[:1, :2])  # buildings stand still
+    assert np.all(np.abs(np.diff(cylinders[:, 2:, 1], axis=0)) > 0)  # intruders move in y
+    assert final.buildings.shape == (2, 4)
+    plot_episode(traj, final, params, tmp_path / "t.png")
+    animate_episode(traj, final, params, tmp_path / "e.gif", every=10)
+    write_replay_html([(traj, final, "episode 0")], params, tmp_path / "r.html")
+    assert "intruder 2 (its track" in (tmp_path / "r.html").read_text()
+    assert (tmp_path / "t.png").stat().st_size > 0 and (tmp_path / "e.gif").stat().st_size > 0
