@@ -1,14 +1,20 @@
-"""rnn-placement (paper Fig. 6): where the recurrent layers go, with full and reduced sensing.
+"""rnn-placement (paper Fig. 6): where the recurrent layers go, in static and moving worlds.
 
-rnn = none | actor | critic | both with LSTM cells, and GRU cells at the best recurrent LSTM
-placement (the highest mean return on scenarios of the selection key, disjoint from the
-reported ones; its cells appear once every LSTM cell of that sensing is flown there), at 4 UAVs, at least 5 seeds each, under two observations:
+rnn = none | actor | critic | both with LSTM cells at 4 UAVs, at least 5 seeds each, in four
+scenes:
   default  the default sensing (16 range rays, 50 m sensing radius);
   reduced  UAV-reduced-sensing-v0: no range rays and a 20 m sensing radius, so a UAV sees an
-           obstacle or a neighbour only when close and must remember what it has passed.
+           obstacle or a neighbour only when close and must remember what it has passed;
+  dynamic  UAV-dynamic-v0: three intruders crossing the corridor;
+  faulty   UAV-dynamic-noisy-v0: the intruders through noisy sensors that drop half their
+           returns, one second late.
+The static scenes add GRU cells at the best recurrent LSTM placement (the highest mean return
+on scenarios of the selection key, disjoint from the reported ones; its cells appear once
+every LSTM cell of that scene is flown there); the moving ones a frame-stacking baseline
+instead (no RNN, the last 4 observations), and the dynamic scene a safety check: its best
+placement through the filter, with the planners, on the reported scenarios.
 One check: none and both under reduced sensing, seed 0, twice the steps.
 """
-
 from __future__ import annotations
 
 import numpy as np
@@ -26,6 +32,9 @@ SENSING = {"default": [], **{s: scene_overrides(SCENES[s]) for s in list(SCENES)
 # The scenes of the moving world: they add the frame-stacking baseline (no RNN, the last
 # FRAMES observations) and leave out the GRU cells.
 MOVING = ("dynamic", "faulty")
+# --quick leaves out the faulty scene: the dynamic one runs every code path of the moving world
+# (frame stacking, the safety section), and each scene costs the quick run 5 more programs.
+QUICK_LEAVES_OUT = ("faulty",)
 FRAMES = 4
 STACK = f"frames-{FRAMES}"
 MIN_SEEDS = 5
@@ -38,13 +47,20 @@ class RNNPlacement(Experiment):
     name = "rnn-placement"
     about = "paper Fig. 6: no RNN / actor / critic / both (LSTM), GRU at the best placement"
 
+    @staticmethod
+    def sensings(ctx: Context) -> dict[str, list[str]]:
+        """{scene: its overrides} of this invocation (--quick: without QUICK_LEAVES_OUT)."""
+        return {s: o for s, o in SENSING.items() if not (ctx.quick and s in QUICK_LEAVES_OUT)}
+
     def lstm_groups(self, ctx: Context) -> dict[tuple[str, str], list]:
         """{(scene, placement): training cells}, with the frame-stacking group of the moving
         scenes."""
         seeds = range(ctx.num_seeds(MIN_SEEDS))
         groups = {(sensing, p): [ctx.train([*extra, f"rnn={p}", "cell=lstm"], s) for s in seeds]
-                  for sensing, extra in SENSING.items() for p in PLACEMENTS}
+                  for sensing, extra in self.sensings(ctx).items() for p in PLACEMENTS}
         for sensing in MOVING:
+            if sensing not in self.sensings(ctx):
+                continue
             groups[(sensing, STACK)] = [ctx.train([*SENSING[sensing], "rnn=none",
                                                    f"frames={FRAMES}"], s) for s in seeds]
         return groups
@@ -75,7 +91,7 @@ class RNNPlacement(Experiment):
 
     def gru_groups(self, ctx, records) -> dict[tuple[str, str], list]:
         out = {}
-        for sensing, extra in SENSING.items():
+        for sensing, extra in self.sensings(ctx).items():
             p = self.best(ctx, records, sensing) if sensing not in MOVING else None
             if p is not None:
                 out[(sensing, f"gru-{p}")] = [ctx.train([*extra, f"rnn={p}", "cell=gru"], s)
@@ -122,7 +138,7 @@ class RNNPlacement(Experiment):
             return [rp.score(e, key) for e in evals.get(g, [])]
 
         md, data = [], {"tables": {}, "answers": {}, "best_lstm_placement": {}}
-        for sensing in SENSING:
+        for sensing in self.sensings(ctx):
             rows = {_label(p): rp.group_metrics(evals[(s, p)]) for (s, p) in groups
                     if s == sensing and evals[(s, p)]}
             seeds = {_label(p): len(evals[(s, p)]) for (s, p) in groups
@@ -190,7 +206,7 @@ class RNNPlacement(Experiment):
         data["missing"] = gone
         panels = {f"{s} sensing": {_label(p): [r["curve"] for r in results_of(records, c)]
                                    for (s2, p), c in groups.items() if s2 == s}
-                  for s in SENSING}
+                  for s in self.sensings(ctx)}
         rp.plot_curves(panels, [("return", "return"), ("success_rate", "UAVs at target")],
                        ctx.report_dir / "rnn-placement.png",
                        "Recurrent layers: where they go (training curves)")

@@ -73,6 +73,16 @@ def test_quick_tables_hold_every_promised_row(quick):
         speed = rnn["convergence"][sensing]  # how fast each placement learns
         assert set(speed) == {"none", "actor", "critic", "both", f"gru-{best}"}
         assert speed["none"]["minus_none"] is None and speed["both"]["minus_none"]["ci95"]
+    # The moving world (--quick: its dynamic scene): no GRU, the frame-stacking baseline, and
+    # the best placement through the filter beside the planners.
+    best = rnn["best_lstm_placement"]["dynamic"]
+    assert set(rnn["tables"]["dynamic"]) == {"no RNN", "LSTM in actor", "LSTM in critic",
+                                             "LSTM in both", "frame stack (4), no RNN"}
+    assert {"frames-4 - none", f"{best} - frames-4"} <= set(rnn["answers"]["dynamic"])
+    assert set(rnn["dynamic_safety"]) == {
+        f"{'LSTM in ' + best} + safety filter", "reference controller",
+        "reference controller + safety filter", "particle swarm (PSO)"}
+    assert "faulty" not in rnn["tables"]  # the full size only
     stage = json.loads((quick / "test-stage" / "results.json").read_text())
     for scene, rows in stage["scenes"].items():
         assert {"reference controller", "particle swarm (PSO)", "random"} <= set(rows), scene

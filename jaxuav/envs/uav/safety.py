@@ -20,7 +20,8 @@ obstacle, an intruder, the constraint is taken in its frame: n · v' <= n · u +
 observed velocity), the top of each
 visible obstacle the UAV is above and near (n = down, d = height above its top), each range
 ray that sees a taller obstacle (n = the ray, d = its free distance; rays that end at a side
-wall are left out: the geofence stops a UAV there, it does not crash it), and each
+wall are left out: the geofence stops a UAV there, it does not crash it, and so are dropped
+rays, flagged missing), and each
 visible neighbour (n toward it, d = separation, margin collision_distance + uav_margin,
 assuming the neighbour keeps its velocity: n · v' <= n · v_neighbour + s(d)).
 v' is projected onto the constraints by `iterations` sweeps of cyclic projection (each
@@ -165,6 +166,7 @@ def _constraints(obs: jax.Array, params: EnvParams, shield: ShieldParams, layout
         # A ray that ends at a side wall sees the geofence, not a crash: left to the policy.
         wall = _wall_distance(o.pos[:, :2], rays[:, :2], params.arena_size)
         seen = o.rays < jnp.minimum(params.sensing_radius - 1e-3, wall - 0.5)
+        seen = seen & ~o.ray_missing  # a dropped ray reads 0 but saw nothing
         add(rays, speed(o.rays, shield.obstacle_margin), seen, "ray")
     if layout.num_neighbours:
         dist = jnp.sqrt(jnp.sum(o.nb_rel_pos ** 2, -1) + 1e-12)

@@ -167,3 +167,19 @@ def test_bad_world_values_are_refused_by_key_before_anything_compiles():
     assert any("not shorter than the episode" in p
                for p in env.check_params(env.default_params.replace(obs_delay=50,
                                                                     max_steps=50)))
+
+
+def test_the_filter_ignores_dropped_rays():
+    """A dropped ray reads 0 m; the filter must not take it for a wall at the UAV's side."""
+    from jaxuav.envs.uav.safety import ShieldParams, safety_filter
+
+    env = UAVEnv(num_uavs=2, num_obstacles=0, sensor_faults=True)
+    params = env.default_params.replace(dropout_ray=1.0)
+    _, state = env.reset(jax.random.key(0), params)
+    state = state.replace(pos=jnp.array([[100.0, 60.0, 30.0], [100.0, 140.0, 30.0]]))
+    obs = env.observe(state, params)
+    assert np.all(np.asarray(env.obs_layout.decode(obs).ray_missing) == 1.0)
+    action = jnp.array([[0.5, 0.0, 0.0], [0.0, -0.3, 0.1]])
+    safe, info = safety_filter(obs, action, params, ShieldParams(), env.obs_layout)
+    assert not np.any(np.asarray(info["intervened"]))
+    np.testing.assert_array_equal(np.asarray(safe), np.asarray(action))
