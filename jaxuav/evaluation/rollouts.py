@@ -112,7 +112,8 @@ def rollout_episode(env, policy_fn: Callable, key: jax.Array, params: Any,
     Returns (traj, final_state): traj["pos"] (T + 1, N, 3) m, start included; traj["arrived"],
     traj["crashed"] (T + 1, N) bool; traj["reward"] (T,) team reward; traj["components"] (T, 3)
     r_time, r_safety, r_coverage (unweighted); traj["coverage"] (T,); in a world with intruders
-    traj["obstacles"] (T + 1, M + I, 4), the cylinders at every step; T = episode length. final_state is the EnvState at the end of the episode (numpy leaves).
+    traj["obstacles"] (T + 1, M + I, 4), the cylinders at every step; T = episode length.
+    final_state is the EnvState at the end of the episode (numpy leaves).
     with_state: also pass the env's state to policy_fn (see the module docstring).
     """
     policy, carry = _as_recurrent(policy_fn, init_carry)

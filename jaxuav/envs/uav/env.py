@@ -63,9 +63,9 @@ class UAVEnv:
 
     Observation (N, obs_size) float32, obs_size = 14 + 7 K + 6 L + P^2 + R (94 by default),
     independent of N; + 2 L with intruders (each obstacle slot's velocity), + K + L + R with
-    sensor_faults (the missing flags). `ObsLayout` (env.obs_layout) defines the layout: its slices, encode and
-    decode are the definition, and the indices and sizes below are checked against it by the
-    tests. For each UAV, in order:
+    sensor_faults (the missing flags). `ObsLayout` (env.obs_layout) defines the layout: its
+    slices, encode and decode are the definition, and the indices and sizes below are checked
+    against it by the tests. For each UAV, in order:
       [0:3]   own position: x / (S/2) - 1, y / (S/2) - 1, z / (H/2) - 1  (S arena side, H ceiling)
       [3:6]   own velocity: vx / v_h, vy / v_h, vz / v_v  (speed limits)
       [6:9]   vector to own target, scaled like the position: dx / (S/2), dy / (S/2), dz / (H/2)

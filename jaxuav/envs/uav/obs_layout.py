@@ -104,8 +104,8 @@ class ObsLayout:
     obstacle_velocity adds each obstacle slot's velocity (2 numbers: worlds with intruders);
     sensor_faults (an env that can drop returns) adds a missing flag to every neighbour and
     obstacle slot (1 number each) and one per range ray (the ray_missing block, R numbers), so
-    that a dropped return is told apart from an empty slot or a free ray. Both off: the layout of the fault-free static
-    world, 14 + 7 K + 6 L + P^2 + R numbers.
+    that a dropped return is told apart from an empty slot or a free ray. Both off: the layout
+    of the fault-free static world, 14 + 7 K + 6 L + P^2 + R numbers.
     """
 
     num_neighbours: int

@@ -37,13 +37,13 @@ for: n · v' <= n · u + s(d) needs the UAV to recede at n · u - s(d) when the 
 faster than s(d), which is impossible once that exceeds the speed limit max_speed_h (an
 intruder faster than the UAV, head on), or when the correction is more than one step's
 max_accel dt from v and the hazard is already near; and it holds only while the intruder is in
-an obstacle slot (a range ray sees it as a static wall). It cannot prevent: hazards it does not see (outside the sensing
-radius, or between range rays beyond the L nearest obstacle slots); several constraints that
-cannot all be met within the action box (it then brakes as hard as the box allows);
-neighbours that accelerate toward it, or two filtered UAVs that swerve the same way; gusts
-beyond the bound; and the speed limit, which may rescale the corrected velocity. Non-finite
-entries of the action are replaced by 0 first, as the env does; the filter never produces a
-NaN. `Shielded(env, shield)` flies any policy through the filter (training and evaluation).
+an obstacle slot (a range ray sees it as a static wall). It cannot prevent: hazards it does
+not see (outside the sensing radius, or between range rays beyond the L nearest obstacle
+slots); several constraints that cannot all be met within the action box (it then brakes
+as hard as the box allows); neighbours that accelerate toward it, or two filtered UAVs that
+swerve the same way; gusts beyond the bound; and the speed limit, which may rescale the
+corrected velocity. Non-finite entries of the action are replaced by 0 first, as the env
+does; the filter never produces a NaN. `Shielded(env, shield)` flies any policy through the filter (training and evaluation).
 """
 
 from __future__ import annotations

@@ -37,7 +37,8 @@ def test_intruders_move_at_constant_velocity_and_bounce_within_their_band():
     speed = np.linalg.norm(np.asarray(state.intruder_vel), axis=-1)
     assert np.all((speed >= 3.0) & (speed <= 6.0))
     # Crossing: within 30 degrees of the y axis.
-    assert np.all(np.abs(np.asarray(state.intruder_vel)[:, 1]) >= speed * np.cos(np.deg2rad(30)) - 1e-4)
+    crossing = np.abs(np.asarray(state.intruder_vel)[:, 1])
+    assert np.all(crossing >= speed * np.cos(np.deg2rad(30)) - 1e-4)
     step = jax.jit(env.step)
     hold = jnp.zeros((env.num_uavs, 3))
     xs, vs, buildings = [], [], []
