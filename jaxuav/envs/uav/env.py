@@ -9,6 +9,7 @@ import jax.numpy as jnp
 
 from jaxuav.envs.uav import coverage, dynamics, generator, reward, sensing
 from jaxuav.envs.uav.obs_layout import ObsLayout
+from jaxuav.envs.uav.sensing import DROPOUT_FIELDS, NOISE_FIELDS
 from jaxuav.env.protocol import ArraySpec, EpisodeMetric
 from jaxuav.envs.uav.types import EnvParams, EnvState
 
@@ -29,10 +30,6 @@ EPISODE_METRICS = {
 SHAPES = {"num_uavs": 1, "num_obstacles": 0, "grid_size": 1, "num_neighbours": 0,
           "num_obstacles_observed": 0, "patch_half": 0, "num_rays": 0, "num_intruders": 0,
           "sensor_faults": False, "max_delay": 0}
-# The sensor-fault fields of EnvParams: standard deviations and probabilities.
-NOISE_FIELDS = ("noise_own_pos", "noise_own_vel", "noise_neighbour_pos", "noise_neighbour_vel",
-                "noise_obstacle_pos", "noise_obstacle_vel", "noise_ray")
-DROPOUT_FIELDS = ("dropout_neighbour", "dropout_obstacle", "dropout_ray")
 
 
 def _shape_problem(name: str, value) -> str | None:

@@ -102,15 +102,16 @@ class Faults(NamedTuple):
     ray_drop: jax.Array  # (N, R) bool
 
 
-_NOISE = ("noise_own_pos", "noise_own_vel", "noise_neighbour_pos", "noise_neighbour_vel",
-          "noise_obstacle_pos", "noise_obstacle_vel", "noise_ray")
-_DROPOUT = ("dropout_neighbour", "dropout_obstacle", "dropout_ray")
+# The sensor-fault fields of EnvParams, in Faults' order: standard deviations, probabilities.
+NOISE_FIELDS = ("noise_own_pos", "noise_own_vel", "noise_neighbour_pos", "noise_neighbour_vel",
+                "noise_obstacle_pos", "noise_obstacle_vel", "noise_ray")
+DROPOUT_FIELDS = ("dropout_neighbour", "dropout_obstacle", "dropout_ray")
 
 
 def faults_on(params: EnvParams) -> jax.Array:
     """() bool: any sensor noise or dropout is set."""
     return functools.reduce(jnp.logical_or, [jnp.asarray(getattr(params, k)) > 0
-                                             for k in _NOISE + _DROPOUT])
+                                             for k in NOISE_FIELDS + DROPOUT_FIELDS])
 
 
 def draw_faults(key: jax.Array, params: EnvParams, n: int, m: int, layout: ObsLayout) -> Faults:
@@ -122,8 +123,8 @@ def draw_faults(key: jax.Array, params: EnvParams, n: int, m: int, layout: ObsLa
                      noise_shapes)
     uniform = _pieces(jax.random.uniform(k_drop, (sum(map(math.prod, drop_shapes)),)),
                       drop_shapes)
-    return Faults(*[getattr(params, name) * z for name, z in zip(_NOISE, normal)],
-                  *[u < getattr(params, name) for name, u in zip(_DROPOUT, uniform)])
+    return Faults(*[getattr(params, name) * z for name, z in zip(NOISE_FIELDS, normal)],
+                  *[u < getattr(params, name) for name, u in zip(DROPOUT_FIELDS, uniform)])
 
 
 def no_faults(n: int, m: int, layout: ObsLayout) -> Faults:
