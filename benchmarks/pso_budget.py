@@ -26,7 +26,7 @@ import numpy as np
 
 from jaxuav import registry
 from jaxuav.baselines.pso import PSOConfig, plan
-from jaxuav.evaluate import load_policy
+from jaxuav.policy import Policy
 from jaxuav.evaluation import rollout_stats
 from jaxuav.evaluation.summary import summarise
 from jaxuav.experiments.cells import planner_stats
@@ -53,7 +53,7 @@ def main() -> None:
     ap.add_argument("--calls", type=int, default=30, help="timed calls per latency")
     ap.add_argument("--out", default=default_out(__file__, "pso_budget.json"))
     args = ap.parse_args()
-    policy = load_policy(args.policy)
+    policy = Policy.open(args.policy)
     config = policy.config
     env, params = registry.make_from(config.env)
     key = jax.random.key(args.seed)

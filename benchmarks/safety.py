@@ -29,7 +29,6 @@ import numpy as np
 from jaxuav import registry
 from jaxuav.baselines import reference_policy
 from jaxuav.envs.uav.safety import Shielded, shield_rates
-from jaxuav.evaluate import load_policy
 from jaxuav.evaluation import rollout_stats
 from jaxuav.evaluation.summary import summarise
 from jaxuav.policy import Policy
@@ -106,8 +105,8 @@ def main() -> None:
     ap.add_argument("--scenes", nargs="+", default=list(SCENES))
     ap.add_argument("--out", default=default_out(__file__, "safety.json"))
     args = ap.parse_args()
-    run = load_policy(args.policy)
-    trained = load_policy(args.trained_with_filter) if args.trained_with_filter else None
+    run = Policy.open(args.policy)
+    trained = Policy.open(args.trained_with_filter) if args.trained_with_filter else None
     results = {scene: fly_scene(scene, run, trained, args.episodes, args.seed)
                for scene in args.scenes}
     add_verdicts(results)

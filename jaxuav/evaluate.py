@@ -94,7 +94,7 @@ def evaluate(run_dir: str | Path, episodes: int = 1000, step: int | None = None,
         raise ConfigError([f"--sim: unknown {sim!r}; allowed: {', '.join(SIMS)}"])
     if sim == "crazyflow" and crazyflow.problems(vehicle, dynamics):
         raise ConfigError([f"--{line}" for line in crazyflow.problems(vehicle, dynamics)])
-    policy = load_policy(run_dir, seed_index, step)
+    policy = Policy.open(run_dir, seed_index, step)
     config = policy.config
     omega = policy.weights(weights)  # a malformed ω is refused before anything is flown
     changed = list(overrides) + (
@@ -188,35 +188,11 @@ def evaluate(run_dir: str | Path, episodes: int = 1000, step: int | None = None,
 
 
 SIMS = ("point-mass", "crazyflow")
-POLICY_FILE = "policy.msgpack"  # what `Policy.save` writes in an experiment's cell
 
 
 def _with_carry(planned) -> tuple:
     """A planner's (policy_fn, initial carry); a stateless planner gives the function alone."""
     return planned if isinstance(planned, tuple) else (planned, None)
-
-
-def _policy_file(path: Path) -> Path | None:
-    """The saved policy file `path` names (the file, or a folder holding only policy.msgpack,
-    as an experiment's cell does), or None for a run directory."""
-    if path.is_file():
-        return path
-    if path.is_dir() and not (path / rundir.CONFIG).exists() and (path / POLICY_FILE).is_file():
-        return path / POLICY_FILE
-    return None
-
-
-def load_policy(path: str | Path, seed_index: int = 0, step: int | None = None) -> Policy:
-    """A run's policy (seed `seed_index`, checkpoint `step`), or a saved policy file's (the
-    file, or a folder holding one, e.g. an experiment's cell)."""
-    path = Path(path)
-    file = _policy_file(path)
-    if file is None:
-        return Policy.load(path, seed_index, step)
-    if seed_index or step is not None:
-        raise ConfigError([f"--seed-index, --checkpoint: {file} holds one saved policy; "
-                           f"leave them out"])
-    return Policy.from_file(file)
 
 
 def eval_dir(run_dir: Path, seed_index: int) -> Path:
@@ -315,7 +291,7 @@ def _front(args) -> int:
     out = Path(args.out) if args.out else eval_dir(Path(args.run_dir), args.seed_index)
     front = evaluate_front(args.run_dir, args.weights_grid, args.episodes,
                            args.seed, args.compare, out / "pareto", args.checkpoint,
-                           args.seed_index)
+                           args.seed_index, pictures=not args.no_pictures)
     print(format_front(front))
     print(f"wrote {out / 'pareto'}")
     return 0

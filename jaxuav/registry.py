@@ -35,6 +35,9 @@ class EnvSpec:
     viewer: "module:function" of `draw(episodes, env, params, out, label)`, which writes
     pictures of recorded episodes [(traj, final state, title)] into the folder out; None: the
     env has no viewer.
+    side_by_side: "module:function" of `draw(episodes, params, path, title)`, which writes one
+    picture of a few recorded episodes of one scenario side by side (e.g. one policy at
+    contrasting reward weights); None: the env has none.
     shield: "module:object" of the env's safety filter, an object with `wrap(env, settings)`
     (the env with the filter in front of its actions), `apply(env, params, settings, obs,
     action)` (one step's actions filtered) and `rates(stats)` (how often it acted); None: no
@@ -54,6 +57,7 @@ class EnvSpec:
     about: str = ""
     report: Callable[..., dict] | None = None
     viewer: str | None = None
+    side_by_side: str | None = None
     shield: str | None = None
     planners: Mapping[str, str] = field(default_factory=dict)
     agents_key: str | None = "num_agents"
@@ -160,6 +164,7 @@ def _simple_spread(num_agents: int = 3, num_landmarks: int = 3, local_ratio: flo
 
 
 _UAV = dict(make=UAVEnv, report=_uav_report, viewer="jaxuav.envs.uav.viewer:draw_episodes",
+            side_by_side="jaxuav.envs.uav.viewer:plot_side_by_side",
             shield="jaxuav.envs.uav.safety:UAV_SHIELD",
             planners={"reference": "jaxuav.baselines.reference:reference_policy"},
             agents_key="num_uavs")

@@ -20,6 +20,21 @@ SUMMARY = "summary.json"
 TENSORBOARD = "tensorboard"
 
 
+GLOB_CHARACTERS = "[]*?"
+
+
+def path_problem(run_dir: Path) -> str | None:
+    """Why checkpoints could not be written under `run_dir`, or None: the checkpointer finds
+    the parts of a checkpoint it writes by a glob of its folder, so a path holding a glob
+    character ([ ] * ?) gives checkpoints that cannot be read back."""
+    bad = sorted({c for c in str(Path(run_dir).absolute()) if c in GLOB_CHARACTERS})
+    if bad:
+        return (f"run directory {run_dir}: its path holds {' '.join(bad)}, which the "
+                f"checkpointer reads as glob patterns (its checkpoints could not be read "
+                f"back); choose a path without {GLOB_CHARACTERS}")
+    return None
+
+
 def write_atomic(path: Path, text: str | bytes) -> None:
     """Replace `path` by `text` (str or bytes) in one rename; a crash leaves the old or the new
     file."""

@@ -37,6 +37,10 @@ def problems(c: Config, env_ok: bool = True) -> list[str]:
     need(c.max_grad_norm > 0, f"max_grad_norm: must be > 0, got {c.max_grad_norm}")
     need(c.weights_concentration > 0,
          f"weights_concentration: must be > 0, got {c.weights_concentration}")
+    need(c.objective_scale == "none" or c.vector_critic,
+         f"objective_scale: \"{c.objective_scale}\" scales each reward component's "
+         f"advantage, which needs the vector critic (weights = \"conditioned\" or "
+         f"value_head = \"vector\")")
     need(c.chunk_length >= 0, f"chunk_length: must be >= 0 (0: the whole rollout), "
                               f"got {c.chunk_length}")
     need(c.network.frames >= 1, f"frames: must be >= 1 (1: no frame stacking), got "

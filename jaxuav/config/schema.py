@@ -85,6 +85,11 @@ class MORLConfig:
     weights_low: tuple[float, ...] = ()  # box: lower bounds, one per reward component
     weights_high: tuple[float, ...] = ()  # box: upper bounds
     value_head: Literal["auto", "scalar", "vector"] = "auto"  # auto: vector when conditioned
+    # none: A_ω = ω·A, so an objective with a wider spread of returns weighs more than its
+    # ω says; batch: each component's advantage divided by its standard deviation over the
+    # update's batch first, so that ω is the objectives' relative importance (needs the
+    # vector critic)
+    objective_scale: Literal["none", "batch"] = "none"
 
 
 @dataclass(frozen=True)

@@ -8,8 +8,9 @@ from jaxuav.experiments.ctde import CTDEvsIndependent
 from jaxuav.experiments.planning_speed import PlanningSpeed
 from jaxuav.experiments.rnn import RNNPlacement
 from jaxuav.experiments.test_stage import TestStage
+from jaxuav.experiments.trade_off import TradeOff
 
 EXPERIMENTS = {e.name: e for e in (CTDEvsIndependent(), RNNPlacement(), TestStage(),
-                                   PlanningSpeed())}
+                                   PlanningSpeed(), TradeOff())}
 
 __all__ = ["EXPERIMENTS"]

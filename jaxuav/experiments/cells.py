@@ -21,15 +21,15 @@ from jaxuav.baselines import random_policy, reference_policy
 from jaxuav.evaluation import rollout_stats
 from jaxuav.evaluation.summary import summarise
 from jaxuav.experiments.grid import Cell, differences
+from jaxuav.front import fly
 from jaxuav.host.compiled import CompileCache
 from jaxuav.host.session import run
-from jaxuav.policy import Policy
+from jaxuav.policy import POLICY_FILE, Policy  # the final policy, beside a cell's record
 
 EVAL_SEED = 1000
 # The key of the scenarios a choice (e.g. rnn-placement's best LSTM placement) is made on:
 # disjoint from the reported ones, so no choice is reported on the data that made it.
 SELECTION_SEED = 2000
-POLICY_FILE = "policy.msgpack"  # a training cell's final policy, beside its record
 CURVE_KEYS = ("return", "success_rate", "crash_rate", "coverage", "episode_length")
 
 
@@ -87,6 +87,10 @@ def train_cell(base: jconfig.Config, overrides: list[str], seed: int, episodes: 
 
 
 def _short(v) -> str:
+    """A value as a cell name writes it; a list as its entries joined by "_", since brackets
+    in a run directory's path are glob patterns to the checkpointer's search for its parts."""
+    if isinstance(v, (list, tuple)):
+        return "_".join(_short(x) for x in v)
     return json.dumps(v, separators=(",", ":")).strip('"')
 
 
@@ -140,6 +144,25 @@ def fly_cell(trained: Cell, scene: str, shielded: bool, episodes: int,
             "eval_seed": eval_seed, **paired_spec(episodes, paired)}
     name = f"fly-{trained.name}-on-{scene}{'-filtered' if shielded else ''}"
     return Cell(name + _episodes_tag(spec), spec, _fly, 0.02 * episodes / 1000)
+
+
+def front_cell(trained: Cell, grid: np.ndarray, shielded: bool, episodes: int) -> Cell:
+    """Fly the frozen weight-conditioned policy of training cell `trained` at every ω of grid
+    (P, R) on the scenarios it was trained on (through the safety filter if `shielded`); its
+    result is {"points": one `jaxuav.front.fly` point per ω}."""
+    spec = {"kind": "front", "policy": trained.name, "policy_config": trained.spec["config"],
+            "grid": np.asarray(grid, np.float64).round(6).tolist(), "shielded": shielded,
+            "episodes": episodes, "eval_seed": EVAL_SEED}
+    return Cell(f"front-{trained.name}{'-filtered' if shielded else ''}", spec, _front,
+                0.02 * len(spec["grid"]) * episodes / 1000)
+
+
+def _front(spec: dict, cell_dir: Path) -> dict:
+    policy = frozen_policy(cell_dir.parent / spec["policy"])
+    env, params = registry.make_from(policy.config.env)
+    return {"points": fly(policy, env, params, np.asarray(spec["grid"], np.float32),
+                          jax.random.key(spec["eval_seed"]), spec["episodes"],
+                          spec["shielded"])}
 
 
 def paired_spec(episodes: int, paired: int | None) -> dict:

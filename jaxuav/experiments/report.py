@@ -175,3 +175,19 @@ def plot_bars(groups: dict[str, dict[str, dict | None]], keys: list[tuple[str, s
     fig.suptitle(title)
     fig.savefig(path, dpi=90)
     plt.close(fig)
+
+
+def plot_points(series: dict[str, tuple[list, list, str]], path: Path, xlabel: str,
+                ylabel: str, title: str) -> None:
+    """Scatter plot: {label: (xs, ys, marker)}, one colour per series (empty ones left out)."""
+    fig, ax = plt.subplots(figsize=(7.5, 5.2), constrained_layout=True)
+    for name, (xs, ys, marker) in series.items():
+        if xs:
+            ax.scatter(xs, ys, marker=marker, s=40 if marker == "." else 22, alpha=0.7,
+                       label=f"{name} ({len(xs)})")
+    ax.set(xlabel=xlabel, ylabel=ylabel, title=title)
+    ax.grid(alpha=0.3)
+    if any(xs for xs, _, _ in series.values()):
+        ax.legend(fontsize=8)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)

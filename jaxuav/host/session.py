@@ -82,6 +82,9 @@ def run(config: Config, run_dir: str | Path, resume: bool = False, progress: boo
     CheckpointError (exit code 2 at the CLI) for input it cannot use. In every case the last
     checkpoint written is complete and `--resume` continues from it.
     """
+    problem = rundir.path_problem(Path(run_dir))
+    if problem:
+        raise ConfigError([problem])
     session = TrainingRun(config, Path(run_dir), cache)
     try:
         session.open(resume)

@@ -141,7 +141,8 @@ class Trainer:
         key, k_roll, k_upd = jax.random.split(state.key, 3)
         carry, tr, last_value = rollout(self.agent, self.env, state.params, self.env_params,
                                         state.env, k_roll, c.num_steps)
-        batch = make_batch(tr, last_value, c.ppo, self.advantage_weights(tr))
+        batch = make_batch(tr, last_value, c.ppo, self.advantage_weights(tr),
+                           scale_objectives=c.objective_scale == "batch")
         params, opt_state, stats = ppo_update(self.agent, self.optimizer, state.params,
                                               state.opt_state, batch, k_upd, c.ppo,
                                               c.sequence_length)

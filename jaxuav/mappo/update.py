@@ -41,7 +41,7 @@ def to_sequences(batch: Batch, length: int) -> Batch:
 
 
 def make_batch(tr: Transition, last_value: jax.Array, config: PPOConfig,
-               weights: jax.Array | None = None) -> Batch:
+               weights: jax.Array | None = None, scale_objectives: bool = False) -> Batch:
     """GAE over the rollout; truncated steps bootstrap from V(final observation).
 
     weights None: the scalar critic, GAE of the team reward. Otherwise the vector critic
@@ -50,7 +50,10 @@ def make_batch(tr: Transition, last_value: jax.Array, config: PPOConfig,
     with weights ω of shape (R,) or per step (T, E, R). Normalisation comes after the
     weighting: normalising each component first would give every objective the same scale and
     undo ω. GAE is linear in rewards and values, so with a fixed ω and a scalar value equal to
-    ω·V the two critics give the same advantages.
+    ω·V the two critics give the same advantages. scale_objectives (objective_scale="batch"):
+    each component's advantage is divided by its standard deviation over the batch (active
+    agents) before the weighting, so ω weighs objectives of any scale by relative importance
+    (the advantages are then unchanged by scaling one component's rewards).
     """
     next_values = jnp.concatenate([tr.value[1:], last_value[None]], axis=0)
     next_values = jnp.where(_expand(tr.truncated, next_values.ndim), tr.final_value,
@@ -64,11 +67,13 @@ def make_batch(tr: Transition, last_value: jax.Array, config: PPOConfig,
     end = jnp.broadcast_to(_expand(tr.episode_end, tr.value.ndim), tr.value.shape)
     adv, targets = compute_gae(rewards, tr.value, next_values, term, end, config.gamma,
                                config.gae_lambda)
+    n = tr.active.shape[-1]
     if weights is not None:
+        if scale_objectives:
+            adv = adv / (_masked_std(adv, tr.active) + 1e-8)
         omega = jnp.broadcast_to(weights, tr.reward.shape + weights.shape[-1:])  # (T, E, R)
         adv = jnp.einsum("tekr,ter->tek", adv, omega)
     k = adv.shape[-1]
-    n = tr.active.shape[-1]
     adv = jnp.broadcast_to(adv, adv.shape[:-1] + (n,)) if k == 1 else adv
     if config.normalize_advantages:
         mask = tr.active.astype(adv.dtype)
@@ -76,6 +81,18 @@ def make_batch(tr: Transition, last_value: jax.Array, config: PPOConfig,
         std = jnp.sqrt(jnp.sum(((adv - mean) * mask) ** 2) / jnp.maximum(mask.sum(), 1.0))
         adv = (adv - mean) / (std + 1e-8)
     return Batch(tr=tr, advantages=adv, targets=targets)
+
+
+def _masked_std(adv: jax.Array, active: jax.Array) -> jax.Array:
+    """(R,) standard deviation of each component of adv (T, E, K, R) over the batch: over the
+    active agents' entries where K = N (a value per agent), over every step where K = 1."""
+    if adv.shape[2] == active.shape[-1]:
+        mask = active.astype(adv.dtype)[..., None]
+    else:
+        mask = jnp.ones(adv.shape[:3] + (1,), adv.dtype)
+    count = jnp.maximum(mask.sum(), 1.0)
+    mean = jnp.sum(adv * mask, axis=(0, 1, 2)) / count
+    return jnp.sqrt(jnp.sum(((adv - mean) * mask) ** 2, axis=(0, 1, 2)) / count)
 
 
 def _expand(x: jax.Array, ndim: int) -> jax.Array:

@@ -31,7 +31,7 @@ import numpy as np
 from jax.tree_util import Partial
 
 from jaxuav import registry
-from jaxuav.config import Config
+from jaxuav.config import Config, ConfigError
 from jaxuav.env.conditioning import append_weights, check_weights
 from jaxuav.evaluation import rollout_episode, rollout_stats
 from jaxuav.networks import ActorSpec
@@ -110,6 +110,20 @@ class Policy:
         """Seed `seed_index` of a run, from checkpoint `step` (default: the latest readable
         one, with a warning for each damaged one above it)."""
         return files.load_policy(cls, run_dir, step, seed_index)
+
+    @classmethod
+    def open(cls, path: str | Path, seed_index: int = 0, step: int | None = None
+             ) -> "Policy":
+        """A run's policy (seed `seed_index`, checkpoint `step`: see `load`), or a saved
+        policy file's (the file, or a folder holding one, e.g. an experiment's cell)."""
+        path = Path(path)
+        file = files.policy_file(path)
+        if file is None:
+            return cls.load(path, seed_index, step)
+        if seed_index or step is not None:
+            raise ConfigError([f"--seed-index, --checkpoint: {file} holds one saved policy; "
+                               f"leave them out"])
+        return cls.from_file(file)
 
     @classmethod
     def from_file(cls, path: str | Path) -> "Policy":

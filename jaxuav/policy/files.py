@@ -28,6 +28,19 @@ class PolicyLoadError(RuntimeError):
     """The run directory or its checkpoint cannot give a policy; the message says why."""
 
 
+POLICY_FILE = "policy.msgpack"  # the name `Policy.save` is given in an experiment's cell
+
+
+def policy_file(path: Path) -> Path | None:
+    """The saved policy file `path` names (the file, or a folder holding policy.msgpack and
+    no run config, as an experiment's cell does), or None for a run directory."""
+    if path.is_file():
+        return path
+    if path.is_dir() and not (path / rundir.CONFIG).exists() and (path / POLICY_FILE).is_file():
+        return path / POLICY_FILE
+    return None
+
+
 def derived_spec(config: Config) -> ActorSpec:
     """The spec of the actor `config` trains (for files and checkpoints saved before specs)."""
     return make_algorithm(config).actor_spec()

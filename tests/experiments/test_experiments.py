@@ -18,7 +18,7 @@ from jaxuav.host.session import run
 
 FIGURES = {"ctde-vs-independent": "ctde-vs-independent.png",
            "rnn-placement": "rnn-placement.png", "test-stage": "test-stage.png",
-           "planning-speed": "planning-speed.png"}
+           "planning-speed": "planning-speed.png", "trade-off": "trade-off-behaviour.png"}
 
 
 @pytest.fixture(scope="module")
@@ -100,6 +100,17 @@ def test_quick_tables_hold_every_promised_row(quick):
                                "particle swarm (PSO)"}
         assert all(d["n"] == 2 and d["verdict"] in ("higher", "lower", "level")
                    for d in paired.values())
+    trade = json.loads((quick / "trade-off" / "results.json").read_text())
+    assert set(trade["front"]) == {"(0.00, 0.50, 0.50)", "(0.00, 0.00, 1.00) filter in training"}
+    for row in trade["front"].values():  # every fixed policy flown bare and through the filter
+        assert row["seeds"] == 2 and row["filtered"]["crash_rate"]["trials"] == 2 * 16 * 2
+    assert set(trade["methods"]) == {"uniform ω", "ω as relative importance"}
+    for method in trade["methods"]:
+        r = trade["methods"][method]  # every ω of the grid and the three contrasts
+        assert r["seeds"] == 2 and len(r["at"]) == 18 and "(0.80, 0.10, 0.10)" in r["at"]
+        assert set(r["return_minus_fixed"]) == {"(0.00, 0.50, 0.50)", "(0.00, 0.00, 1.00)"}
+        assert {"return_at_least_fixed", "filtered_crashes"} <= set(r["goals"])
+    assert set(trade["check_2x"]) == {"(0.00, 0.50, 0.50)"}
     speed = json.loads((quick / "planning-speed" / "results.json").read_text())
     assert {(r["num_uavs"], r["planner"]) for r in speed["rows"]} == {
         (n, p) for n in (2, 4) for p in ("MAPPO policy", "MAPPO policy + filter",

@@ -43,6 +43,15 @@ def test_bad_override_fails_fast_with_the_key(tmp_path, cli):
     assert not (tmp_path / "x").exists()  # nothing written, nothing compiled
 
 
+def test_a_run_directory_the_checkpointer_would_misread_is_refused(tmp_path, cli):
+    # Brackets in the path are glob patterns to the checkpointer: its checkpoints would be
+    # written but could never be read back, so the run is refused before it starts.
+    proc = cli("train", "--config", CONFIGS / "smoke.toml", "--out", tmp_path / "seed[1]")
+    assert proc.returncode == 2
+    assert "seed[1]: its path holds [ ]" in proc.stderr and "glob" in proc.stderr
+    assert not (tmp_path / "seed[1]").exists()
+
+
 def read_scalars(event_file) -> dict[str, list[tuple[int, float]]]:
     """{tag: [(step, value)]} from a TensorBoard event file (TFRecord: length, crc, event,
     crc), read with the writer's own protobuf classes."""

@@ -14,7 +14,7 @@ from jaxuav.env import AutoResetWrapper
 from jaxuav.envs.uav import UAVEnv
 from jaxuav.env.conditioning import WeightConditioned, WeightDistribution, check_weights
 from jaxuav.evaluation import rollouts
-from jaxuav.front import fly, parse_grid
+from jaxuav.front import contrasts, fly, parse_grid
 from jaxuav.mappo.rollout import rollout
 from jaxuav.mappo.trainer import Trainer
 from jaxuav.mappo.update import loss_fn, make_batch
@@ -108,6 +108,30 @@ def test_per_component_gae_matches_numpy_including_truncation(vector_rollout):
     weighted = adv @ np.array([1.0, 0.5, 2.0])  # (T, E, K): ω·A, eq. 13
     np.testing.assert_allclose(np.asarray(batch.advantages),
                                np.broadcast_to(weighted, (64, 4, 2)), rtol=1e-4, atol=1e-5)
+
+
+def test_objective_scale_weighs_standardised_components_and_ignores_their_scale(
+        vector_rollout):
+    # objective_scale="batch": A_ω = Σ_r ω_r A_r / std(A_r), so ω is relative importance, and
+    # multiplying one component's rewards (and values) by 100 leaves the advantages alone.
+    config, trainer, _, tr, last = vector_rollout
+    w = trainer.advantage_weights(tr)
+    raw = make_batch(tr, last, config, jnp.eye(3)[0])  # A_time alone, unscaled
+    scaled = make_batch(tr, last, config, w, scale_objectives=True)
+    parts = np.stack([np.asarray(make_batch(tr, last, config, jnp.eye(3)[r]).advantages)
+                      for r in range(3)], -1)[:, :, :1]  # (T, E, 1, R): K = 1, shared value
+    expected = (parts / parts.std(axis=(0, 1, 2))) @ np.array([1.0, 0.5, 2.0])
+    np.testing.assert_allclose(np.asarray(scaled.advantages),
+                               np.broadcast_to(expected, (64, 4, 2)), rtol=1e-4, atol=1e-5)
+    assert not np.allclose(np.asarray(scaled.advantages), np.asarray(raw.advantages))
+    c = jnp.array([1.0, 100.0, 1.0])
+    louder = tr._replace(value=tr.value * c, final_value=tr.final_value * c,
+                         info={**tr.info, "reward_components": tr.info["reward_components"] * c})
+    np.testing.assert_allclose(
+        np.asarray(make_batch(louder, last * c, config, w, scale_objectives=True).advantages),
+        np.asarray(scaled.advantages), rtol=1e-3, atol=1e-4)
+    with pytest.raises(ConfigError, match="objective_scale: .* needs the vector critic"):
+        smoke("objective_scale=batch")
 
 
 def test_fixed_weights_vector_critic_equals_scalar_critic_on_the_actor(vector_rollout):
@@ -223,8 +247,29 @@ def test_front_of_a_conditioned_run_with_a_fixed_run_beside_it(conditioned_run, 
     assert front["sets"]["fixed"][0]["weights"] == [0.0, 1.0, 0.0]
     m = front["measures"]
     assert any(m["conditioned"]["nondominated"]) and m["conditioned"]["hypervolume"] > 0
-    for name in ("front_2d.png", "front_3d.png", "front.md"):
+    for name in ("front_2d.png", "front_3d.png", "front.md", "contrasts.png"):
         assert (out / "pareto" / name).stat().st_size > 0
+    # The operator's view: every point flown through the filter too, on the same scenarios,
+    # and the behaviour table lists both flights of each ω with what the UAVs did.
+    filtered = front["filtered"]
+    assert [p["weights"] for p in filtered["conditioned"]] == \
+        [p["weights"] for p in front["sets"]["conditioned"]]
+    for p in filtered["conditioned"] + filtered["fixed"]:
+        assert 0 <= p["shield"]["intervention_rate"] <= 1
+        assert p["path_length_m"]["mean"] > 0 and 0 <= p["coverage"]["mean"] <= 1
+    assert "shield" not in front["sets"]["conditioned"][0]
+    table = (out / "pareto" / "front.md").read_text()
+    assert "| time to target s | crashed | at target | path m | filter acted |" in table
+    assert table.count("| conditioned | through the filter |") == 6
+    assert table.count("| fixed | bare | (0.00, 1.00, 0.00) |") == 1
+
+
+def test_contrasting_priorities_put_each_objective_first():
+    c = contrasts(("time", "safety", "coverage"))
+    assert list(c) == ["time first", "safety first", "coverage first"]
+    np.testing.assert_allclose(np.stack(list(c.values())),
+                               [[0.8, 0.1, 0.1], [0.1, 0.8, 0.1], [0.1, 0.1, 0.8]])
+    assert all(abs(w.sum() - 1) < 1e-6 for w in contrasts(("a", "b")).values())
 
 
 # ---------------------------------------------------------------------------- bad input

@@ -43,17 +43,74 @@ def _draw_cylinder(ax, x: float, y: float, r: float, h: float, colour: str, alph
 
 
 def _draw_intruders(ax3, top, cylinders: np.ndarray, first: int, ceiling: float) -> None:
-    """The intruders' tracks (dotted, on the ground) and their cylinders at the end (red);
-    cylinders (T + 1, M + I, 4), the intruders from index `first`."""
+    """The intruders' tracks (dotted, on the ground) and their cylinders at the end (red), on
+    the top view and (where given) the 3D axes; cylinders (T + 1, M + I, 4), the intruders
+    from index `first`."""
     for j in range(first, cylinders.shape[1]):
         x, y, r, h = cylinders[-1, j]
         track = cylinders[:, j, :2]
         top.plot(track[:, 0], track[:, 1], color="firebrick", lw=1.0, ls=":")
         top.add_patch(Circle((x, y), r, facecolor="firebrick", edgecolor="black", alpha=0.5,
                              lw=0.8))
-        ax3.plot(track[:, 0], track[:, 1], np.zeros(len(track)), color="firebrick", lw=1.0,
-                 ls=":")
-        _draw_cylinder(ax3, x, y, r, min(h, ceiling), "firebrick", 0.25)
+        if ax3 is not None:
+            ax3.plot(track[:, 0], track[:, 1], np.zeros(len(track)), color="firebrick",
+                     lw=1.0, ls=":")
+            _draw_cylinder(ax3, x, y, r, min(h, ceiling), "firebrick", 0.25)
+
+
+def _draw_top(top, traj: dict, state: EnvState, params: EnvParams, ax3=None) -> None:
+    """The top view of one episode on the axes `top`: covered cells shaded, obstacles as
+    circles with their heights in m, intruders (also on ax3 where given) with their tracks,
+    each UAV's path, start (o), target (*) with the arrival radius, and crash (x)."""
+    pos = np.asarray(traj["pos"])
+    obstacles = np.asarray(state.buildings)
+    covered = np.asarray(state.covered)
+    target, crashed = np.asarray(state.target), np.asarray(state.crashed)
+    size, ceiling = float(params.arena_size), float(params.ceiling)
+    radius = float(params.arrival_radius)
+    cell = size / covered.shape[0]
+    top.imshow(covered.T, origin="lower", extent=(0, size, 0, size), cmap="Greens", vmin=0,
+               vmax=2.5, interpolation="nearest")
+    for x, y, r, h in obstacles:
+        colour, _ = _obstacle_style(h, ceiling)
+        top.add_patch(Circle((x, y), r, facecolor=colour, edgecolor="black", alpha=0.6, lw=0.8))
+        top.annotate(f"{h:.0f}", (x, y), ha="center", va="center", fontsize=7)
+    if "obstacles" in traj:  # intruders: their tracks, and where they were at the end
+        _draw_intruders(ax3, top, np.asarray(traj["obstacles"]), len(obstacles), ceiling)
+    for i, colour in enumerate(_colours(pos.shape[1])):
+        p = pos[:, i]
+        top.plot(p[:, 0], p[:, 1], color=colour, lw=1.6, label=f"UAV {i}")
+        top.scatter(*p[0, :2], color=colour, marker="o", s=30, zorder=3)
+        top.scatter(*target[i, :2], color=colour, marker="*", s=140, edgecolor="black", zorder=3)
+        top.add_patch(Circle(target[i, :2], radius, fill=False, edgecolor=colour, ls="--"))
+        if crashed[i]:
+            top.scatter(*p[-1, :2], color="red", marker="x", s=120, linewidths=3, zorder=4)
+    top.set(xlim=(0, size), ylim=(0, size), xlabel="x (m)", ylabel="y (m)", aspect="equal")
+    top.set_xticks(np.arange(0, size + 1, 5 * cell))
+    top.set_yticks(np.arange(0, size + 1, 5 * cell))
+    top.legend(loc="upper left", fontsize=7, ncol=2, framealpha=0.8)
+
+
+def plot_side_by_side(episodes: list, params: EnvParams, path: str | Path,
+                      title: str = "") -> Path:
+    """Top views of recorded episodes [(traj, final state, label)] of one scenario in one row
+    (e.g. one policy at contrasting reward weights), each titled with its label and what its
+    UAVs did (arrived, crashed, coverage, time); saved to path (PNG)."""
+    fig, axes = plt.subplots(1, len(episodes), figsize=(5.5 * len(episodes), 5.8),
+                             squeeze=False)
+    for top, (traj, state, label) in zip(axes[0], episodes):
+        _draw_top(top, traj, state, params)
+        top.set_title(f"{label}\n{int(np.sum(state.arrived))}/{len(state.arrived)} arrived, "
+                      f"{int(np.sum(state.crashed))} crashed, coverage "
+                      f"{np.mean(state.covered):.0%}, {len(traj['pos']) - 1} steps",
+                      fontsize=9)
+    fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
 
 
 def plot_episode(traj: dict, state: EnvState, params: EnvParams, path: str | Path,
@@ -85,17 +142,7 @@ def plot_episode(traj: dict, state: EnvState, params: EnvParams, path: str | Pat
     for x, y, r, h in obstacles:
         colour, alpha = _obstacle_style(h, ceiling)
         _draw_cylinder(ax3, x, y, r, min(h, ceiling), colour, alpha)
-    g = covered.shape[0]
-    cell = size / g
-    top.imshow(covered.T, origin="lower", extent=(0, size, 0, size), cmap="Greens", vmin=0,
-               vmax=2.5, interpolation="nearest")
-    for x, y, r, h in obstacles:
-        colour, _ = _obstacle_style(h, ceiling)
-        top.add_patch(Circle((x, y), r, facecolor=colour, edgecolor="black", alpha=0.6, lw=0.8))
-        top.annotate(f"{h:.0f}", (x, y), ha="center", va="center", fontsize=7)
-
-    if "obstacles" in traj:  # intruders: their tracks, and where they were at the end
-        _draw_intruders(ax3, top, np.asarray(traj["obstacles"]), len(obstacles), ceiling)
+    _draw_top(top, traj, state, params, ax3)
     phi = np.linspace(0.0, 2.0 * np.pi, 30)
     for i, colour in enumerate(colours):
         p = pos[:, i]
@@ -105,13 +152,8 @@ def plot_episode(traj: dict, state: EnvState, params: EnvParams, path: str | Pat
                     depthshade=False)
         ax3.plot(target[i, 0] + radius * np.cos(phi), target[i, 1] + radius * np.sin(phi),
                  np.full_like(phi, target[i, 2]), color=colour, lw=0.8, ls="--")
-        top.plot(p[:, 0], p[:, 1], color=colour, lw=1.6, label=f"UAV {i}")
-        top.scatter(*p[0, :2], color=colour, marker="o", s=30, zorder=3)
-        top.scatter(*target[i, :2], color=colour, marker="*", s=140, edgecolor="black", zorder=3)
-        top.add_patch(Circle(target[i, :2], radius, fill=False, edgecolor=colour, ls="--"))
         if crashed[i]:
             ax3.scatter(*p[-1], color="red", marker="x", s=120, linewidths=3, depthshade=False)
-            top.scatter(*p[-1, :2], color="red", marker="x", s=120, linewidths=3, zorder=4)
 
     ax3.set(xlim=(0, size), ylim=(0, size), zlim=(0, ceiling), xlabel="x (m)", ylabel="y (m)",
             zlabel="z (m)")
@@ -120,12 +162,8 @@ def plot_episode(traj: dict, state: EnvState, params: EnvParams, path: str | Pat
     ax3.set_title("3D trajectories (o start, * target, x crash)\n"
                   f"tan: obstacle top >= {OVERFLY_ROOM:g} m below the ceiling (can be overflown),"
                   " grey: taller")
-    top.set(xlim=(0, size), ylim=(0, size), xlabel="x (m)", ylabel="y (m)", aspect="equal")
-    top.set_xticks(np.arange(0, size + 1, 5 * cell))
-    top.set_yticks(np.arange(0, size + 1, 5 * cell))
     top.set_title(f"top view: covered cells (green) {covered.mean():.0%}, "
                   f"obstacle heights in m")
-    top.legend(loc="upper left", fontsize=7, ncol=2, framealpha=0.8)
     fig.suptitle(title or f"{int(arrived.sum())}/{len(arrived)} arrived, "
                  f"{int(crashed.sum())} crashed, {pos.shape[0] - 1} steps")
     fig.tight_layout()

@@ -1,0 +1,337 @@
+"""trade-off: the coverage-time-safety front that fixed weights reach, and whether one
+weight-conditioned policy follows ω across it.
+
+Cells (4 UAVs, the default config otherwise, the experiment's env steps per cell, 3 seeds):
+  front    a fixed-weight policy at each ω of FRONT: the 5-per-edge simplex grid's points
+           that keep a safety weight of at least 0.25 (10 ω);
+  corners  the ω without safety weight (CORNERS) trained through the safety filter
+           (shield=train), since bare they learn to crash (every UAV at (1, 0, 0));
+  methods  weights=conditioned policies (one network for every ω, as in Abels et al. 2019,
+           "Dynamic weights in multi-objective deep RL"), each with the env steps of ONE fixed
+           policy (the budget the goals compare at), by METHODS: ω drawn uniformly on the
+           simplex (today's default); ω drawn near the corners and edges (Dirichlet 0.3), so
+           the extremes are trained as often as the middle; ω as relative importance
+           (objective_scale=batch: each objective's advantage in units of its own spread
+           before the weighting, since the safety return's spread is several times the
+           others' and outvotes ω otherwise);
+  check    seed 0 of two fixed ω (CHECK) at twice the steps: whether the figures still rise.
+Every fixed policy flies the reported scenarios bare and through the filter; every conditioned
+one flies them at each ω of EVAL (the 15-point grid and the three contrasts of
+`jaxuav.front.contrasts`), bare and through the filter.
+
+The report gives the attainable front (what each fixed ω does, bare and filtered), which
+fixed policies are safe (at most SAFE_BARE of their UAVs crashed bare, or SAFE_FILTERED
+through the filter), and per method the goals: its ω-weighted return against the fixed
+policy of each ω (paired by seed), the share of the safe fixed policies' coverage range it
+spans, its time to target at time first against the fastest safe fixed policy, and its worst
+crash rate through the filter.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from jaxuav import pareto
+from jaxuav.experiments import report as rp
+from jaxuav.experiments.cells import fly_cell, front_cell
+from jaxuav.experiments.experiment import Context, Experiment, missing
+from jaxuav.front import contrasts
+from jaxuav.stats import paired, rate
+
+OBJECTIVES = ("time", "safety", "coverage")
+FRONT = [tuple(float(x) for x in w) for w in pareto.simplex_grid(5) if w[1] >= 0.25]
+CORNERS = [(1.0, 0.0, 0.0), (0.5, 0.0, 0.5), (0.0, 0.0, 1.0)]
+CONTRASTS = {k: tuple(float(x) for x in np.round(w, 6)) for k, w in contrasts(OBJECTIVES).items()}
+EVAL = [tuple(float(x) for x in w) for w in pareto.simplex_grid(5)] + list(CONTRASTS.values())
+METHODS = {"uniform ω": ["weights=conditioned"],
+           "ω near the corners": ["weights=conditioned", "weights_concentration=0.3"],
+           "ω as relative importance": ["weights=conditioned", "objective_scale=batch"]}
+CHECK = [(0.0, 0.25, 0.75), (0.25, 0.75, 0.0)]
+# --quick: one front ω, one corner, two methods (every table, figure and code path).
+QUICK_FRONT, QUICK_CORNERS = [(0.0, 0.5, 0.5)], [(0.0, 0.0, 1.0)]
+QUICK_METHODS = ("uniform ω", "ω as relative importance")
+SAFE_BARE, SAFE_FILTERED = 0.02, 0.005  # "safe": crashed UAVs at most this share
+TIME_WITHIN, COVERAGE_SPAN = 0.05, 0.8  # the goals: time to target, share of coverage range
+MIN_SEEDS = 3
+
+
+def label(w) -> str:
+    return "(" + ", ".join(f"{x:.2f}" for x in w) + ")"
+
+
+class TradeOff(Experiment):
+    name = "trade-off"
+    about = "fixed-weight front and weight-conditioned methods: does ω steer the behaviour?"
+
+    def fixed_groups(self, ctx: Context) -> dict[tuple, list]:
+        """{(ω, filter in training): training cells per seed}."""
+        front, corners = (QUICK_FRONT, QUICK_CORNERS) if ctx.quick else (FRONT, CORNERS)
+        seeds = range(ctx.num_seeds(MIN_SEEDS))
+        out = {(w, False): [ctx.train([f"env.reward_weights={list(w)}"], s) for s in seeds]
+               for w in front}
+        out.update({(w, True): [ctx.train([f"env.reward_weights={list(w)}", "shield=train"], s)
+                                for s in seeds] for w in corners})
+        return out
+
+    def method_groups(self, ctx: Context) -> dict[str, list]:
+        return {m: [ctx.train(o, s) for s in range(ctx.num_seeds(MIN_SEEDS))]
+                for m, o in METHODS.items() if not ctx.quick or m in QUICK_METHODS}
+
+    def check_cells(self, ctx: Context) -> dict[tuple, object]:
+        return {w: ctx.train([f"env.reward_weights={list(w)}",
+                              f"total_timesteps={2 * ctx.steps}"], 0)
+                for w in (CHECK if not ctx.quick else QUICK_FRONT[:1])}
+
+    def filtered(self, ctx: Context, cell):
+        """The filtered flight of a fixed policy on the scenarios it was evaluated on."""
+        return fly_cell(cell, cell.spec["config"]["env"]["id"], True, ctx.episodes)
+
+    def fronts(self, ctx: Context, cell, shielded: bool):
+        return front_cell(cell, np.asarray(EVAL), shielded, ctx.episodes)
+
+    def cells(self, ctx, records):
+        fixed, methods = self.fixed_groups(ctx), self.method_groups(ctx)
+        order = []
+        for s in range(ctx.num_seeds(MIN_SEEDS)):  # seed-major: a stopped run has every ω
+            order += [g[s] for g in fixed.values()] + [g[s] for g in methods.values()]
+        flights = [self.filtered(ctx, c) for g in fixed.values() for c in g
+                   if c.name in records]
+        flights += [self.fronts(ctx, c, sh) for g in methods.values() for c in g
+                    if c.name in records for sh in (False, True)]
+        return order + flights + list(self.check_cells(ctx).values())
+
+    # ------------------------------------------------------------------------------- report
+    def report(self, ctx, records):
+        fixed, methods = self.fixed_groups(ctx), self.method_groups(ctx)
+        rows = {}
+        for (w, trained_filtered), group in fixed.items():
+            bare = [records[c.name]["result"]["eval"] for c in group if c.name in records]
+            filt = [records[f.name]["result"] for c in group
+                    if (f := self.filtered(ctx, c)).name in records]
+            if bare:
+                rows[(w, trained_filtered)] = {"bare": _behaviour(bare), "filtered":
+                                               _behaviour(filt) if filt else None,
+                                               "seeds": len(bare)}
+        safe = _safe_reach(rows)
+        per_method = {m: self.method_result(ctx, records, m, group, fixed, safe)
+                      for m, group in methods.items()}
+        checks = {label(w): _check(records, fixed.get((w, False), []), cell)
+                  for w, cell in self.check_cells(ctx).items()}
+        self._figures(ctx, records, fixed, methods)
+        md = [self._front_md(ctx, rows, safe), "", self._methods_md(per_method), "",
+              "Check, seed 0: the figures at the experiment's steps and at twice them "
+              "(return, coverage, crashed)\n", "| ω | 1x | 2x |", "|---|---|---|"]
+        md += [f"| {w} | {c['1x']} | {c['2x']} |" for w, c in checks.items()]
+        gone = missing(records, self.cells(ctx, records))
+        if gone:
+            md += ["", f"Missing cells ({len(gone)}): {', '.join(gone)}"]
+        data = {"front": {f"{label(w)}{' filter in training' if tf else ''}": r
+                          for (w, tf), r in rows.items()},
+                "safe_reach": safe, "methods": per_method, "check_2x": checks, "missing": gone,
+                "figures": ["trade-off-curves.png", "trade-off-behaviour.png"]}
+        return "\n".join(md), data
+
+    def method_result(self, ctx, records, method, group, fixed, safe) -> dict:
+        """One method's flights at EVAL (bare and filtered, per seed) and its goals."""
+        def points(cell, shielded):
+            f = self.fronts(ctx, cell, shielded)
+            return records[f.name]["result"]["points"] if f.name in records else None
+
+        per_seed = {sh: [points(c, sh) for c in group] for sh in (False, True)}
+        fronts = {sh: [p for p in pts if p is not None] for sh, pts in per_seed.items()}
+        if not fronts[False]:
+            return {"seeds": 0}
+        out = {"seeds": len(fronts[False]), "at": {}}
+        for how, seeds in (("bare", fronts[False]), ("filtered", fronts[True])):
+            for i, w in enumerate(EVAL):
+                if seeds:
+                    out["at"].setdefault(label(w), {})[how] = _behaviour(
+                        [pts[i] for pts in seeds])
+        # Goal 1: ω-weighted return against the fixed policy of that ω, paired by seed.
+        versus = {}
+        for (w, trained_filtered), cells in fixed.items():
+            if w not in EVAL:
+                continue
+            i = EVAL.index(w)
+            pairs = [(pts[i]["return"]["mean"], records[c.name]["result"]["eval"]["return"]
+                      ["mean"]) for pts, c in zip(per_seed[False], cells)
+                     if pts is not None and c.name in records]
+            if len(pairs) >= 2:
+                d = paired(*zip(*pairs))
+                versus[label(w)] = {**d, "holds": d["ci95"][1] >= 0, "seeds": len(pairs)}
+        out["return_minus_fixed"] = versus
+        if fronts[True]:
+            cov = [np.mean([pts[i]["coverage"]["mean"] for pts in fronts[True]])
+                   for i in range(len(EVAL))]
+            out["coverage_span_filtered"] = [float(min(cov)), float(max(cov))]
+            crash = [rate(sum(pts[i]["crash_rate"]["events"] for pts in fronts[True]),
+                          sum(pts[i]["crash_rate"]["trials"] for pts in fronts[True]))
+                     for i in range(len(EVAL))]
+            worst = int(np.argmax([c["mean"] for c in crash]))
+            out["worst_crash_filtered"] = {"at": label(EVAL[worst]), **crash[worst]}
+            i = EVAL.index(CONTRASTS["time first"])
+            times = [pts[i]["time_to_target_s"]["mean"] for pts in fronts[True]
+                     if pts[i].get("time_to_target_s")]
+            out["time_first_time_to_target_filtered"] = float(np.mean(times)) if times else None
+            out["goals"] = _goals(out, safe)
+        return out
+
+    # ----------------------------------------------------------------------------- Markdown
+    def _front_md(self, ctx, rows, safe) -> str:
+        cols = [("coverage", ".1%"), ("crash_rate", ".2%"), ("time_to_target_s", ".1f"),
+                ("path_length_m", ".0f")]
+        md = [f"The attainable front: one fixed-weight policy per ω ({ctx.steps:,} env steps "
+              f"each), flown on {ctx.episodes} held-out scenarios per seed bare and through the "
+              "filter; objective returns and other means: mean and 95% t-interval over seeds; "
+              "crashes: the seeds' UAV flights pooled, exact interval\n",
+              "| ω (time, safety, coverage) | trained | seeds | J_time | J_safety | J_coverage "
+              "| coverage | crashed | time to target s | path m | filtered: coverage | "
+              "crashed | time to target s |", "|---" * 13 + "|"]
+        for (w, tf), r in rows.items():
+            b, f = r["bare"], r["filtered"] or {}
+            md.append(f"| {label(w)} | {'through the filter' if tf else 'bare'} | "
+                      f"{r['seeds']} | "
+                      + " | ".join(rp.fmt(b.get(f"r_{o}"), "+.3f") for o in OBJECTIVES) + " | "
+                      + " | ".join(rp.fmt(b.get(k), s) for k, s in cols) + " | "
+                      + " | ".join(rp.fmt(f.get(k), s) for k, s in cols[:3]) + " |")
+        if safe["coverage"]:
+            lo, hi = safe["coverage"]
+            md += ["", f"Safe fixed policies (at most {SAFE_BARE:.0%} of UAVs crashed bare, or "
+                       f"{SAFE_FILTERED:.1%} through the filter): {len(safe['members'])} "
+                       f"flights; their coverage spans {lo:.1%} to {hi:.1%}"
+                       + (f", the fastest reaches its target in {safe['fastest_s']:.1f} s."
+                          if safe["fastest_s"] is not None else "; none reaches its target.")]
+        return "\n".join(md)
+
+    def _methods_md(self, per_method) -> str:
+        md = ["Weight-conditioned methods at the env steps of one fixed policy\n",
+              "| method | seeds | return ≥ fixed at (ω of the fixed set) | coverage span "
+              "through the filter | of the safe range | time to target at time first s | "
+              "worst crash rate through the filter |", "|---|---|---|---|---|---|---|"]
+        for m, r in per_method.items():
+            if not r.get("seeds"):
+                md.append(f"| {m} | 0 | - | - | - | - | - |")
+                continue
+            held = sum(v["holds"] for v in r["return_minus_fixed"].values())
+            g = r.get("goals", {})
+            span = r.get("coverage_span_filtered")
+            worst = r.get("worst_crash_filtered")
+            md.append(f"| {m} | {r['seeds']} | {held} of {len(r['return_minus_fixed'])} | "
+                      + (f"{span[0]:.1%} to {span[1]:.1%}" if span else "-") + " | "
+                      + (f"{g['coverage_share']:.0%}" if g.get("coverage_share") is not None
+                         else "-") + " | "
+                      + (f"{r['time_first_time_to_target_filtered']:.1f}"
+                         if r.get("time_first_time_to_target_filtered") else "-") + " | "
+                      + (f"{rp.fmt(worst, '.2%')} at {worst['at']}" if worst else "-") + " |")
+        for m, r in per_method.items():
+            if r.get("return_minus_fixed"):
+                md += ["", f"{m}: ω-weighted return minus the fixed policy's, paired by seed "
+                           "(bare)\n", "| ω | difference | holds (interval not below 0) |",
+                       "|---|---|---|"]
+                md += [f"| {w} | {rp.fmt(d, '+.3f')} | {'yes' if d['holds'] else 'no'} |"
+                       for w, d in r["return_minus_fixed"].items()]
+        return "\n".join(md)
+
+    # ------------------------------------------------------------------------------ figures
+    def _figures(self, ctx, records, fixed, methods):
+        def curves(cells):
+            return [records[c.name]["result"]["curve"] for c in cells if c.name in records]
+
+        panels = {"safety weight 0.25": {}, "safety weight 0.5": {},
+                  "safety weight 0.75-1": {}, "no safety weight, filter in training": {}}
+        for (w, tf), cells in fixed.items():
+            panel = list(panels)[3] if tf else list(panels)[0] if w[1] < 0.5 else \
+                list(panels)[1] if w[1] < 0.75 else list(panels)[2]
+            panels[panel][label(w)] = curves(cells)
+        panels["conditioned"] = {m: curves(cells) for m, cells in methods.items()}
+        panels = {k: v for k, v in panels.items() if any(v.values())}
+        if panels:
+            rp.plot_curves(panels, [("return", "return (its ω)"), ("coverage", "coverage"),
+                                    ("crash_rate", "UAVs crashed")],
+                           ctx.report_dir / "trade-off-curves.png",
+                           "Fixed-weight and conditioned policies (training curves)")
+        series = {"fixed ω (trained bare)": ([], [], "o"),
+                  "fixed ω (filter in training)": ([], [], "s")}
+        for (w, tf), cells in fixed.items():
+            xs, ys, _ = series["fixed ω (filter in training)" if tf else
+                               "fixed ω (trained bare)"]
+            for c in cells:
+                f = self.filtered(ctx, c)
+                if f.name in records and records[f.name]["result"].get("time_to_target_s"):
+                    xs.append(records[f.name]["result"]["time_to_target_s"]["mean"])
+                    ys.append(records[f.name]["result"]["coverage"]["mean"])
+        for m, cells in methods.items():
+            xs, ys, _ = series.setdefault(f"{m} (every ω)", ([], [], "."))
+            for c in cells:
+                f = self.fronts(ctx, c, True)
+                for p in records.get(f.name, {}).get("result", {}).get("points", []):
+                    if p.get("time_to_target_s"):
+                        xs.append(p["time_to_target_s"]["mean"])
+                        ys.append(p["coverage"]["mean"])
+        rp.plot_points(series, ctx.report_dir / "trade-off-behaviour.png",
+                       "time to target (s)", "coverage of the ground",
+                       "Through the safety filter: every policy, seed and ω")
+
+
+BEHAVIOUR = ("return", "r_time", "r_safety", "r_coverage", "coverage", "time_to_target_s",
+             "path_length_m", "success_rate", "crash_rate")
+
+
+def _behaviour(summaries: list[dict]) -> dict:
+    """{entry: interval} over seeds' evaluation summaries: rates pooled over their UAV
+    flights (exact interval), every other entry the t-interval over the seeds' means."""
+    out = {}
+    for key in BEHAVIOUR:
+        entries = [s.get(key) for s in summaries]
+        if entries and all(isinstance(e, dict) and "events" in e for e in entries):
+            out[key] = rate(sum(e["events"] for e in entries), sum(e["trials"] for e in entries))
+        else:
+            out[key] = rp.over_seeds([rp.score(s, key) for s in summaries])
+    return out
+
+
+def _safe_reach(rows: dict) -> dict:
+    """The coverage range and the fastest time to target of the safe fixed flights."""
+    members, coverage, times = [], [], []
+    for (w, tf), r in rows.items():
+        for how, limit in (("bare", SAFE_BARE), ("filtered", SAFE_FILTERED)):
+            b = r[how]
+            if b and b["crash_rate"] and b["crash_rate"]["mean"] <= limit:
+                members.append(f"{label(w)} {how}")
+                coverage.append(b["coverage"]["mean"])
+                if b.get("time_to_target_s"):
+                    times.append(b["time_to_target_s"]["mean"])
+    return {"members": members,
+            "coverage": [float(min(coverage)), float(max(coverage))] if coverage else None,
+            "fastest_s": float(min(times)) if times else None}
+
+
+def _goals(result: dict, safe: dict) -> dict:
+    """The issue's goals for one method, from its filtered flights and the safe fixed reach."""
+    goals = {"return_at_least_fixed": all(v["holds"]
+                                          for v in result["return_minus_fixed"].values())}
+    span = result["coverage_span_filtered"]
+    if safe["coverage"] and safe["coverage"][1] > safe["coverage"][0]:
+        share = (span[1] - span[0]) / (safe["coverage"][1] - safe["coverage"][0])
+        goals["coverage_share"] = float(share)
+        goals["coverage_span"] = share >= COVERAGE_SPAN
+    t = result["time_first_time_to_target_filtered"]
+    if t is not None and safe["fastest_s"]:
+        goals["time_first_within"] = t <= (1 + TIME_WITHIN) * safe["fastest_s"]
+    goals["filtered_crashes"] = result["worst_crash_filtered"]["mean"] <= SAFE_FILTERED
+    return goals
+
+
+def _check(records: dict, group: list, cell) -> dict:
+    """"return, coverage, crashed" of seed 0 at 1x and of the 2x check cell."""
+    def text(summary):
+        if summary is None:
+            return "-"
+        return (f"{rp.score(summary, 'return'):+.3f}, {rp.score(summary, 'coverage'):.1%}, "
+                f"{rp.score(summary, 'crash_rate'):.2%}")
+
+    one = records[group[0].name]["result"]["eval"] if group and group[0].name in records \
+        else None
+    two = records[cell.name]["result"]["eval"] if cell.name in records else None
+    return {"1x": text(one), "2x": text(two)}
+
