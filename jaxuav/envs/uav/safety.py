@@ -40,7 +40,10 @@ max_accel dt from v and the hazard is already near; and it holds only while the 
 an obstacle slot (a range ray sees it as a static wall). It cannot prevent: hazards it does
 not see (outside the sensing radius, or between range rays beyond the L nearest obstacle
 slots); several constraints that cannot all be met within the action box (it then brakes
-as hard as the box allows); neighbours that accelerate toward it, or two filtered UAVs that
+as hard as the box allows); a UAV at a side wall of the arena in the path of an intruder
+running toward that wall (the constraint asks it to recede into the wall, which the geofence
+stops, and one half-space per hazard cannot find the escape along the wall: most of the
+filtered crashes in UAV-dynamic-v0); neighbours that accelerate toward it, or two filtered UAVs that
 swerve the same way; gusts beyond the bound; and the speed limit, which may rescale the
 corrected velocity. Non-finite entries of the action are replaced by 0 first, as the env
 does; the filter never produces a NaN. `Shielded(env, shield)` flies any policy through the filter (training and evaluation).
