@@ -37,13 +37,15 @@ for: n · v' <= n · u + s(d) needs the UAV to recede at n · u - s(d) when the 
 faster than s(d), which is impossible once that exceeds the speed limit max_speed_h (an
 intruder faster than the UAV, head on), or when the correction is more than one step's
 max_accel dt from v and the hazard is already near; and it holds only while the intruder is in
-an obstacle slot (a range ray sees it as a static wall). It cannot prevent: hazards it does
+an obstacle slot (a range ray sees it as a static wall). Where receding from an intruder
+would run into a side wall of the arena (the intruder sweeps the ground up to the wall before
+it turns), the constraint is taken along the wall instead (`_along_walls`). It cannot prevent: hazards it does
 not see (outside the sensing radius, or between range rays beyond the L nearest obstacle
 slots); several constraints that cannot all be met within the action box (it then brakes
-as hard as the box allows); a UAV at a side wall of the arena in the path of an intruder
-running toward that wall (the constraint asks it to recede into the wall, which the geofence
-stops, and one half-space per hazard cannot find the escape along the wall: most of the
-filtered crashes in UAV-dynamic-v0); neighbours that accelerate toward it, or two filtered UAVs that
+as hard as the box allows), e.g. a UAV caught between two intruders converging from
+opposite sides, or between an intruder and a building (their constraints point against each
+other, and one half-space per hazard cannot find the escape across both: most of the filtered
+crashes left in UAV-dynamic-v0); neighbours that accelerate toward it, or two filtered UAVs that
 swerve the same way; gusts beyond the bound; and the speed limit, which may rescale the
 corrected velocity. Non-finite entries of the action are replaced by 0 first, as the env
 does; the filter never produces a NaN. `Shielded(env, shield)` flies any policy through the filter (training and evaluation).
@@ -129,6 +131,36 @@ def _wall_distance(pos_h: jax.Array, rays: jax.Array, size) -> jax.Array:
     return jnp.min(t, -1)
 
 
+def _along_walls(o, axis_h, gap, to_axis, limit, params: EnvParams, shield: ShieldParams):
+    """The moving obstacles' constraints of UAVs that cannot recede from them: where backing
+    away along the line to an intruder's axis runs into a side wall closer behind the UAV
+    than the intruder's grown radius plus margin (an intruder sweeps the ground up to the wall
+    before it turns, and the geofence stops the UAV there), the constraint is taken along the
+    wall instead: t · v' <= t · u - L / tau, with t the unit vector along the wall toward the
+    intruder's axis, L the sideways distance the UAV still needs for the intruder to pass it
+    and tau the time until the intruder closes the gap. Returns (normals (N, L, 3), limits
+    (N, L)): the others unchanged."""
+    rel, pos = o.ob_centre, o.pos[:, None, :2]  # (N, L, 2) to the axis; (N, 1, 2)
+    reach = jnp.sqrt(jnp.sum(rel ** 2, -1)) - gap + shield.obstacle_margin  # grown radius
+    behind = jnp.where(axis_h > 0, pos, params.arena_size - pos)  # to the wall at -n, per axis
+    blocked = (behind < reach[..., None]) & (jnp.abs(axis_h) > 0.3)
+    moving = jnp.sum(o.ob_vel ** 2, -1) > 0
+    # Along x for a wall in y (checked first: the intruders cross the corridor in y), else y.
+    along_x = blocked[..., 1]
+    trapped = moving & (along_x | blocked[..., 0])
+    side = jnp.where(along_x, rel[..., 0], rel[..., 1])
+    sign = jnp.where(side >= 0, 1.0, -1.0)
+    t = jnp.where(along_x[..., None], jnp.stack([sign, 0 * sign], -1),
+                  jnp.stack([0 * sign, sign], -1))  # (N, L, 2), toward the axis' side
+    approach = -jnp.sum(axis_h * (o.ob_vel - o.vel[:, None, :2]), -1)  # m/s, > 0: closing
+    tau = jnp.maximum(gap - shield.obstacle_margin, 0.0) / jnp.maximum(approach, 0.1)
+    needed = jnp.maximum(reach - jnp.abs(side), 0.0)
+    wall_limit = jnp.sum(t * o.ob_vel, -1) - needed / jnp.maximum(tau, params.dt)
+    use = trapped & (approach > 0)
+    normal = jnp.concatenate([t, jnp.zeros_like(t[..., :1])], -1)
+    return (jnp.where(use[..., None], normal, to_axis), jnp.where(use, wall_limit, limit))
+
+
 def _constraints(obs: jax.Array, params: EnvParams, shield: ShieldParams, layout: ObsLayout):
     """(normals (N, C, 3), limits (N, C), active (N, C) bool, cause index (C,))."""
     o = decode_obs(obs, params, layout)
@@ -159,6 +191,7 @@ def _constraints(obs: jax.Array, params: EnvParams, shield: ShieldParams, layout
         closing = speed(gap, shield.obstacle_margin)
         if layout.obstacle_velocity:
             closing = closing + jnp.sum(axis_h * o.ob_vel, -1)
+            to_axis, closing = _along_walls(o, axis_h, gap, to_axis, closing, params, shield)
         add(to_axis, closing, beside, "obstacle")
         below = o.ob_visible & (o.ob_above <= 0) & (
             gap < shield.obstacle_margin + shield.top_clearance)

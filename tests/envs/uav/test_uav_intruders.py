@@ -133,6 +133,23 @@ def test_the_filter_keeps_a_uav_clear_of_an_intruder_approaching_at_constant_vel
     assert float(closest) > 5.0 + PARAMS.uav_radius + 0.5
 
 
+@pytest.mark.parametrize("offset", [0.0, 2.0])
+def test_the_filter_escapes_along_the_wall_from_an_intruder_running_to_it(offset):
+    """A UAV hovering at the arena's side wall (y = 0.5 m), an intruder coming straight down
+    at it (offset m to the side of its line), which runs to the wall before it turns: backing
+    away along the line to its axis points into the wall, so the filter moves the UAV along
+    the wall, out of the intruder's path (the case behind most filtered crashes with
+    intruders in UAV-dynamic-v0)."""
+    state = scene([[100.0, 0.5, 20.0], [20.0, 180.0, 20.0]], np.zeros((2, 3)),
+                  [100.0 + offset, 45.0, 5.0, 60.0], [0.0, -5.0])
+    hold = jnp.zeros((2, 3))
+    crashed, _ = FLY[False](state, hold, 20)
+    assert bool(crashed)
+    crashed, closest = FLY[True](state, hold, 20)  # 10 s: the intruder reaches the wall
+    assert not bool(crashed)
+    assert float(closest) > 5.0 + PARAMS.uav_radius
+
+
 def test_the_filter_cannot_outrun_an_intruder_faster_than_the_uav():
     """The documented limit: an intruder closing at 16 m/s, faster than max_speed_h = 12, hits
     the UAV however it brakes away (the constraint asks for a speed it cannot fly)."""
