@@ -5,7 +5,10 @@ weights' values) with the default config (`jaxuav.config.load()`). One call acts
 (obs (1, obs_size)) or for the whole group (obs (N, obs_size)); each call is timed on its own,
 including `jax.block_until_ready`, after a warm-up, and the median and p99 over the calls are
 reported, without and with the safety filter (`jaxuav.envs.uav.safety`, applied by `Policy.act`
-with shielded=True: one more jitted call per decision).
+with shielded=True: one more jitted call per decision). The same actor exported
+(`jaxuav.export`: `jax.export`, and ONNX run by onnxruntime where the deploy extra is
+installed) is timed for one UAV's decision, mean action, without and with the filter, from
+numpy inputs to numpy outputs (as an onboard program calls it).
 
     python benchmarks/policy_latency.py [--calls 2000] [--group 4]
 """
@@ -13,12 +16,17 @@ with shielded=True: one more jitted call per decision).
 from __future__ import annotations
 
 import argparse
+import importlib.util
+import tempfile
+from pathlib import Path
 
 import jax
+import numpy as np
 import jax.numpy as jnp
 
 from jaxuav.algorithms import make_algorithm
 from jaxuav.config import load
+from jaxuav.export import export_policy, run_exported
 from jaxuav.experiments.planning_speed import time_calls
 from jaxuav.mappo.agent import make_agent
 from jaxuav.policy import Policy
@@ -39,6 +47,20 @@ def measure(policy: Policy, obs_size: int, num_uavs: int, deterministic: bool, c
 
     return {"num_uavs": num_uavs, "deterministic": deterministic, "shielded": shielded,
             **time_calls(act, calls, warmup)}
+
+
+def measure_exported(policy: Policy, fmt: str, shielded: bool, obs_size: int, calls: int,
+                     tmp: Path, warmup: int = 50) -> dict:
+    """One UAV's decision through the exported file (`jaxuav.export.run_exported`)."""
+    path = tmp / f"policy-{fmt}-{shielded}"
+    meta = export_policy(policy, fmt, path, shielded=shielded)
+    decide = run_exported(fmt, path.read_bytes())
+    obs = np.asarray(jax.random.normal(jax.random.key(1), (1, obs_size)), np.float32)
+    hidden = [np.zeros((1, h), np.float32) for h in meta["hidden"]["sizes"]]
+    starts = np.zeros(1, bool)
+    return {"format": fmt, "num_uavs": 1, "deterministic": True, "shielded": shielded,
+            "file_bytes": path.stat().st_size,
+            **time_calls(lambda: decide(obs, starts, *hidden), calls, warmup)}
 
 
 def main() -> None:
@@ -68,9 +90,22 @@ def main() -> None:
             print(f"{num_uavs:>4} {'mean' if deterministic else 'sampled':>8} "
                   f"{'on' if shielded else 'off':>6} {r['first_call_s']:>12.2f} "
                   f"{r['median_us']:>10.0f} {r['p99_us']:>9.0f}", flush=True)
+    exported = []
+    formats = ["jax"] + (["onnx"] if all(importlib.util.find_spec(m)
+                                         for m in ("jax2onnx", "onnxruntime")) else [])
+    print(f"\nexported, one UAV, mean action ({', '.join(formats)}; numpy in, numpy out)")
+    print(f"{'format':>6} {'filter':>6} {'median us':>10} {'p99 us':>9}")
+    with tempfile.TemporaryDirectory() as tmp:
+        for fmt in formats:
+            for shielded in (False, True):
+                r = measure_exported(policy, fmt, shielded, obs_size, args.calls, Path(tmp))
+                exported.append(r)
+                print(f"{fmt:>6} {'on' if shielded else 'off':>6} {r['median_us']:>10.0f} "
+                      f"{r['p99_us']:>9.0f}", flush=True)
     write_results(args.out, {"config": {"rnn": config.rnn, "cell": config.cell,
                                         "fc_size": config.fc_size, "rnn_size": config.rnn_size,
-                                        "obs_size": obs_size}, "results": rows})
+                                        "obs_size": obs_size}, "results": rows,
+                             "exported": exported})
 
 
 if __name__ == "__main__":

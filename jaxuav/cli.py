@@ -11,6 +11,7 @@ COMMANDS = {
     "evaluate": "evaluate a trained run (python -m jaxuav.evaluate)",
     "demo": "fly the reference controller once and draw it (python -m jaxuav.demo)",
     "experiments": "run the paper's experiments, resumably (python -m jaxuav.experiments)",
+    "export": "a trained policy as one ONNX or jax.export file (python -m jaxuav.export)",
 }
 
 

@@ -96,6 +96,33 @@ def _join(fields: NamedTuple, shapes: NamedTuple) -> jax.Array:
                             for x, shape in zip(fields, shapes)], axis=-1)
 
 
+# How each block and slot field is scaled, for `ObsLayout.describe` (S arena_size, H ceiling,
+# v_h max_speed_h, v_v max_speed_v, r sensing_radius, T max_steps; the symbols' values in the
+# env's params are given beside them). The comments of the NamedTuples above say the same.
+SCALES = {
+    "position": "x / (S/2) - 1, y / (S/2) - 1, z / (H/2) - 1",
+    "velocity": "vx / v_h, vy / v_h, vz / v_v (m/s)",
+    "target_vector": "own target minus position, x, y / (S/2), z / (H/2)",
+    "target_direction": "unit vector to own target",
+    "target_distance": "distance to own target / S",
+    "time_left": "1 - t / T",
+    "neighbours": "K slots, nearest flying UAV first",
+    "obstacles": "L slots, nearest obstacle surface first",
+    "patch": "P x P team coverage cells around the UAV, row-major in x, y; 1 = covered",
+    "rays": "free horizontal distance / r per range ray, ray k at angle 2 pi k / R from +x",
+    "ray_missing": "1 = that ray's return was dropped (it then reads 0)",
+    "rel_pos": "other UAV minus this one / r (x, y, z)",
+    "rel_vel": "other UAV minus this one / v_h (x, y, z)",
+    "visible": "1 = occupied slot, 0 = empty",
+    "missing": "1 = this slot's return was dropped (all else 0)",
+    "to_surface": "horizontal vector to the nearest surface / r",
+    "surface": "signed horizontal distance to the surface / r",
+    "above": "obstacle height minus own altitude / H",
+    "radius": "obstacle radius / r",
+    "obstacle_velocity": "the obstacle's horizontal velocity / v_h (0 for a building)",
+}
+
+
 @dataclasses.dataclass(frozen=True)
 class ObsLayout:
     """Where each block of the observation (..., size) lies; hashable, so it can be static.
@@ -175,6 +202,30 @@ class ObsLayout:
     @property
     def size(self) -> int:
         return _width(self.shapes)
+
+    def describe(self, params: EnvParams) -> dict:
+        """The layout for a reader without jaxuav (e.g. an onboard program fed an exported
+        policy): per block its name, offset, shape and scale, per slot field its offset
+        within the slot, and the values of the scales' symbols in these params."""
+        blocks = [{"name": name, "offset": sl.start, "size": sl.stop - sl.start,
+                   "shape": list(shape), "scale": SCALES[name]}
+                  for (name, sl), shape in zip(self.slices().items(), self.shapes)
+                  if sl.stop > sl.start]
+        for block, shapes in (("neighbours", self.neighbour_shapes),
+                              ("obstacles", self.obstacle_shapes)):
+            fields = [{"name": name, "offset": sl.start, "size": sl.stop - sl.start,
+                       "scale": SCALES["obstacle_velocity" if (block, name) == (
+                           "obstacles", "velocity") else name]}
+                      for name, sl in _slices(shapes).items() if sl.stop > sl.start]
+            for b in blocks:
+                if b["name"] == block:
+                    b["slot_fields"] = fields
+        symbols = {"S": params.arena_size, "H": params.ceiling, "v_h": params.max_speed_h,
+                   "v_v": params.max_speed_v, "r": params.sensing_radius, "T": params.max_steps}
+        return {"size": self.size, "blocks": blocks,
+                "symbols": {k: float(v) for k, v in symbols.items()},
+                "K": self.num_neighbours, "L": self.num_obstacles_observed,
+                "P": 2 * self.patch_half + 1, "R": self.num_rays}
 
     def encode(self, blocks: ObsBlocks) -> jax.Array:
         """(..., size) float32 observation from blocks (..., *shape of each block)."""
