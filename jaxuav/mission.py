@@ -28,7 +28,6 @@ arena, a missing dependency) is refused before anything is written.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import tempfile
