@@ -14,6 +14,10 @@ Cells (4 UAVs, the default config otherwise, the experiment's env steps per cell
            (objective_scale=batch: each objective's advantage in units of its own spread
            before the weighting, since the safety return's spread is several times the
            others' and outvotes ω otherwise);
+  discount three fixed ω (DISCOUNTED) and the uniform conditioned policy trained again with
+           gamma = DISCOUNT (0.999 against 0.99): the returns an operator weighs are
+           undiscounted, and at 0.99 a survey that delays the arrival by 30 s costs 45% of
+           the arrival bonus, which may be what keeps every policy's coverage alike;
   check    seed 0 of two fixed ω (CHECK) at twice the steps: whether the figures still rise.
 Every fixed policy flies the reported scenarios bare and through the filter; every conditioned
 one flies them at each ω of EVAL (the 15-point grid and the three contrasts of
@@ -43,9 +47,18 @@ FRONT = [tuple(float(x) for x in w) for w in pareto.simplex_grid(5) if w[1] >= 0
 CORNERS = [(1.0, 0.0, 0.0), (0.5, 0.0, 0.5), (0.0, 0.0, 1.0)]
 CONTRASTS = {k: tuple(float(x) for x in np.round(w, 6)) for k, w in contrasts(OBJECTIVES).items()}
 EVAL = [tuple(float(x) for x in w) for w in pareto.simplex_grid(5)] + list(CONTRASTS.values())
+# The returns reported (and an operator's objectives) are undiscounted; training discounts by
+# gamma = 0.99, which costs a survey that delays the arrival by 60 steps 45% of its bonus.
+# These ω are trained again at DISCOUNT, and the conditioned policy with them.
+DISCOUNT = 0.999
+DISCOUNTED = [(0.0, 0.25, 0.75), (0.25, 0.25, 0.5), (0.75, 0.25, 0.0)]
+# How a fixed policy was trained: its group's variant (the label's suffix) and overrides.
+VARIANTS = {"": [], "filter in training": ["shield=train"],
+            f"γ = {DISCOUNT}": [f"gamma={DISCOUNT}"]}
 METHODS = {"uniform ω": ["weights=conditioned"],
            "ω near the corners": ["weights=conditioned", "weights_concentration=0.3"],
-           "ω as relative importance": ["weights=conditioned", "objective_scale=batch"]}
+           "ω as relative importance": ["weights=conditioned", "objective_scale=batch"],
+           f"uniform ω, γ = {DISCOUNT}": ["weights=conditioned", f"gamma={DISCOUNT}"]}
 CHECK = [(0.0, 0.25, 0.75), (0.25, 0.75, 0.0)]
 # --quick: one front ω, one corner, two methods (every table, figure and code path).
 QUICK_FRONT, QUICK_CORNERS = [(0.0, 0.5, 0.5)], [(0.0, 0.0, 1.0)]
@@ -64,14 +77,13 @@ class TradeOff(Experiment):
     about = "fixed-weight front and weight-conditioned methods: does ω steer the behaviour?"
 
     def fixed_groups(self, ctx: Context) -> dict[tuple, list]:
-        """{(ω, filter in training): training cells per seed}."""
+        """{(ω, variant): training cells per seed} (variants: VARIANTS)."""
         front, corners = (QUICK_FRONT, QUICK_CORNERS) if ctx.quick else (FRONT, CORNERS)
+        which = [(w, "") for w in front] + [(w, "filter in training") for w in corners]
+        which += [] if ctx.quick else [(w, f"γ = {DISCOUNT}") for w in DISCOUNTED]
         seeds = range(ctx.num_seeds(MIN_SEEDS))
-        out = {(w, False): [ctx.train([f"env.reward_weights={list(w)}"], s) for s in seeds]
-               for w in front}
-        out.update({(w, True): [ctx.train([f"env.reward_weights={list(w)}", "shield=train"], s)
-                                for s in seeds] for w in corners})
-        return out
+        return {(w, v): [ctx.train([f"env.reward_weights={list(w)}", *VARIANTS[v]], s)
+                         for s in seeds] for w, v in which}
 
     def method_groups(self, ctx: Context) -> dict[str, list]:
         return {m: [ctx.train(o, s) for s in range(ctx.num_seeds(MIN_SEEDS))]
@@ -104,18 +116,18 @@ class TradeOff(Experiment):
     def report(self, ctx, records):
         fixed, methods = self.fixed_groups(ctx), self.method_groups(ctx)
         rows = {}
-        for (w, trained_filtered), group in fixed.items():
+        for (w, variant), group in fixed.items():
             bare = [records[c.name]["result"]["eval"] for c in group if c.name in records]
             filt = [records[f.name]["result"] for c in group
                     if (f := self.filtered(ctx, c)).name in records]
             if bare:
-                rows[(w, trained_filtered)] = {"bare": _behaviour(bare), "filtered":
+                rows[(w, variant)] = {"bare": _behaviour(bare), "filtered":
                                                _behaviour(filt) if filt else None,
                                                "seeds": len(bare)}
         safe = _safe_reach(rows)
         per_method = {m: self.method_result(ctx, records, m, group, fixed, safe)
                       for m, group in methods.items()}
-        checks = {label(w): _check(records, fixed.get((w, False), []), cell)
+        checks = {label(w): _check(records, fixed.get((w, ""), []), cell)
                   for w, cell in self.check_cells(ctx).items()}
         self._figures(ctx, records, fixed, methods)
         md = [self._front_md(ctx, rows, safe), "", self._methods_md(per_method), "",
@@ -125,8 +137,7 @@ class TradeOff(Experiment):
         gone = missing(records, self.cells(ctx, records))
         if gone:
             md += ["", f"Missing cells ({len(gone)}): {', '.join(gone)}"]
-        data = {"front": {f"{label(w)}{' filter in training' if tf else ''}": r
-                          for (w, tf), r in rows.items()},
+        data = {"front": {f"{label(w)} {v}".strip(): r for (w, v), r in rows.items()},
                 "safe_reach": safe, "methods": per_method, "check_2x": checks, "missing": gone,
                 "figures": ["trade-off-curves.png", "trade-off-behaviour.png"]}
         return "\n".join(md), data
@@ -149,8 +160,9 @@ class TradeOff(Experiment):
                         [pts[i] for pts in seeds])
         # Goal 1: ω-weighted return against the fixed policy of that ω, paired by seed.
         versus = {}
-        for (w, trained_filtered), cells in fixed.items():
-            if w not in EVAL:
+        for (w, variant), cells in fixed.items():
+            # Against the policies trained at the same discount as this method.
+            if w not in EVAL or variant.startswith("γ") != (f"γ = {DISCOUNT}" in method):
                 continue
             i = EVAL.index(w)
             pairs = [(pts[i]["return"]["mean"], records[c.name]["result"]["eval"]["return"]
@@ -187,9 +199,9 @@ class TradeOff(Experiment):
               "| ω (time, safety, coverage) | trained | seeds | J_time | J_safety | J_coverage "
               "| coverage | crashed | time to target s | path m | filtered: coverage | "
               "crashed | time to target s |", "|---" * 13 + "|"]
-        for (w, tf), r in rows.items():
+        for (w, v), r in rows.items():
             b, f = r["bare"], r["filtered"] or {}
-            md.append(f"| {label(w)} | {'through the filter' if tf else 'bare'} | "
+            md.append(f"| {label(w)} | {v or 'bare'} | "
                       f"{r['seeds']} | "
                       + " | ".join(rp.fmt(b.get(f"r_{o}"), "+.3f") for o in OBJECTIVES) + " | "
                       + " | ".join(rp.fmt(b.get(k), s) for k, s in cols) + " | "
@@ -238,10 +250,12 @@ class TradeOff(Experiment):
             return [records[c.name]["result"]["curve"] for c in cells if c.name in records]
 
         panels = {"safety weight 0.25": {}, "safety weight 0.5": {},
-                  "safety weight 0.75-1": {}, "no safety weight, filter in training": {}}
-        for (w, tf), cells in fixed.items():
-            panel = list(panels)[3] if tf else list(panels)[0] if w[1] < 0.5 else \
+                  "safety weight 0.75-1": {}, "no safety weight, filter in training": {},
+                  f"γ = {DISCOUNT}": {}}
+        for (w, v), cells in fixed.items():
+            panel = v if v else list(panels)[0] if w[1] < 0.5 else \
                 list(panels)[1] if w[1] < 0.75 else list(panels)[2]
+            panel = list(panels)[3] if v == "filter in training" else panel
             panels[panel][label(w)] = curves(cells)
         panels["conditioned"] = {m: curves(cells) for m, cells in methods.items()}
         panels = {k: v for k, v in panels.items() if any(v.values())}
@@ -250,11 +264,10 @@ class TradeOff(Experiment):
                                     ("crash_rate", "UAVs crashed")],
                            ctx.report_dir / "trade-off-curves.png",
                            "Fixed-weight and conditioned policies (training curves)")
-        series = {"fixed ω (trained bare)": ([], [], "o"),
-                  "fixed ω (filter in training)": ([], [], "s")}
-        for (w, tf), cells in fixed.items():
-            xs, ys, _ = series["fixed ω (filter in training)" if tf else
-                               "fixed ω (trained bare)"]
+        markers = {"": "o", "filter in training": "s", f"γ = {DISCOUNT}": "^"}
+        series = {f"fixed ω ({v or 'trained bare'})": ([], [], m) for v, m in markers.items()}
+        for (w, v), cells in fixed.items():
+            xs, ys, _ = series[f"fixed ω ({v or 'trained bare'})"]
             for c in cells:
                 f = self.filtered(ctx, c)
                 if f.name in records and records[f.name]["result"].get("time_to_target_s"):
@@ -293,11 +306,11 @@ def _behaviour(summaries: list[dict]) -> dict:
 def _safe_reach(rows: dict) -> dict:
     """The coverage range and the fastest time to target of the safe fixed flights."""
     members, coverage, times = [], [], []
-    for (w, tf), r in rows.items():
+    for (w, v), r in rows.items():
         for how, limit in (("bare", SAFE_BARE), ("filtered", SAFE_FILTERED)):
             b = r[how]
             if b and b["crash_rate"] and b["crash_rate"]["mean"] <= limit:
-                members.append(f"{label(w)} {how}")
+                members.append(f"{label(w)} {v or 'trained bare'}, flown {how}")
                 coverage.append(b["coverage"]["mean"])
                 if b.get("time_to_target_s"):
                     times.append(b["time_to_target_s"]["mean"])
