@@ -220,3 +220,14 @@ def test_bad_exports_are_refused_and_write_nothing(tmp_path, capsys):
         with pytest.raises(ConfigError, match=r"pip install 'jaxuav\[deploy\]'"):
             export(str(RUNS["lstm"]), "onnx", out)
     assert not any(tmp_path.glob("x.onnx*"))
+
+
+@pytest.mark.skipif(all(importlib.util.find_spec(m) for m in ("pymap3d", "pymavlink")),
+                    reason="the mission extra is installed")
+def test_missions_without_their_extra_say_how_to_install_it(tmp_path, capsys):
+    from jaxuav.mission import main as mission
+
+    assert mission([str(RUNS["lstm"]), "--origin", "47.4,8.5,488", "--out",
+                    str(tmp_path / "m")]) == 2
+    assert "pip install 'jaxuav[mission]'" in capsys.readouterr().err
+    assert not (tmp_path / "m").exists()
