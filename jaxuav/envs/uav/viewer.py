@@ -105,12 +105,7 @@ def plot_side_by_side(episodes: list, params: EnvParams, path: str | Path,
                       f"{np.mean(state.covered):.0%}, {len(traj['pos']) - 1} steps",
                       fontsize=9)
     fig.suptitle(title)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return _save(fig, path, dpi=100)
 
 
 def plot_episode(traj: dict, state: EnvState, params: EnvParams, path: str | Path,
@@ -166,10 +161,15 @@ def plot_episode(traj: dict, state: EnvState, params: EnvParams, path: str | Pat
                   f"obstacle heights in m")
     fig.suptitle(title or f"{int(arrived.sum())}/{len(arrived)} arrived, "
                  f"{int(crashed.sum())} crashed, {pos.shape[0] - 1} steps")
+    return _save(fig, path, dpi=110)
+
+
+def _save(fig, path: str | Path, dpi: int) -> Path:
+    """Lay out, write (PNG, its folder made) and close a figure; returns the path."""
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path
 
