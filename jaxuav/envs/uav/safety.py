@@ -35,17 +35,19 @@ comes closer than the margin. For one hazard moving at a constant velocity u, th
 its frame, where it is static, as long as the UAV can also fly the velocity the constraint asks
 for: n · v' <= n · u + s(d) needs the UAV to recede at n · u - s(d) when the hazard closes
 faster than s(d), which is impossible once that exceeds the speed limit max_speed_h (an
-intruder faster than the UAV, head on), or when the correction is more than one step's
+intruder faster than the UAV, head on: only the look-ahead's sideways dodge, in time, helps),
+or when the correction is more than one step's
 max_accel dt from v and the hazard is already near; and it holds only while the intruder is in
 an obstacle slot (a range ray sees it as a static wall). Where receding from an intruder
 would run into a side wall of the arena (the intruder sweeps the ground up to the wall before
 it turns), the constraint is taken along the wall instead (`_along_walls`). It cannot prevent: hazards it does
 not see (outside the sensing radius, or between range rays beyond the L nearest obstacle
 slots); several constraints that cannot all be met within the action box (it then brakes
-as hard as the box allows), e.g. a UAV caught between two intruders converging from
-opposite sides, or between an intruder and a building (their constraints point against each
-other, and one half-space per hazard cannot find the escape across both: most of the filtered
-crashes left in UAV-dynamic-v0); neighbours that accelerate toward it, or two filtered UAVs that
+as hard as the box allows; in a world with intruders, where the projected velocity would
+still enter an obstacle's margin within ESCAPE_HORIZON steps, as between two intruders closing
+from opposite sides, the look-ahead `_escape` takes one step toward the horizontal velocity that
+keeps the largest clearance, which is a search, not a guarantee); an intruder faster than the
+UAV seen too late to dodge; neighbours that accelerate toward it, or two filtered UAVs that
 swerve the same way; gusts beyond the bound; and the speed limit, which may rescale the
 corrected velocity. Non-finite entries of the action are replaced by 0 first, as the env
 does; the filter never produces a NaN. `Shielded(env, shield)` flies any policy through the filter (training and evaluation).
@@ -215,6 +217,43 @@ def _constraints(obs: jax.Array, params: EnvParams, shield: ShieldParams, layout
             jnp.concatenate(active, 1), jnp.array(causes))
 
 
+ESCAPE_HORIZON = 8  # steps (4 s at dt = 0.5) the escape search looks ahead
+ESCAPE_DIRECTIONS = 16  # horizontal directions it tries at full speed
+
+
+def _escape(o, v_safe, params: EnvParams, shield: ShieldParams) -> jax.Array:
+    """The projected velocity v_safe (N, 3), or, where it leads into an obstacle's margin
+    within ESCAPE_HORIZON steps while the intruders and buildings in view keep their
+    velocities, one step toward the horizontal velocity (full speed in one of
+    ESCAPE_DIRECTIONS, or v_safe itself) that keeps the largest clearance over the horizon.
+    One half-space per hazard cannot escape two hazards closing from opposite sides (two
+    intruders, or an intruder and a building): the search can. The UAV is assumed to change
+    its horizontal velocity by at most max_accel dt per step and axis (the action's box)."""
+    accel_dt = params.max_accel * params.dt
+    beside = o.ob_visible & (o.ob_above > -shield.top_clearance)  # (N, L), as the constraints
+    reach = jnp.sqrt(jnp.sum(o.ob_centre ** 2, -1)) - o.ob_surface + params.uav_radius \
+        + shield.obstacle_margin  # grown radius plus margin (m)
+    angle = 2.0 * jnp.pi * jnp.arange(ESCAPE_DIRECTIONS) / ESCAPE_DIRECTIONS
+    ring = params.max_speed_h * jnp.stack([jnp.cos(angle), jnp.sin(angle)], -1)
+    v_h = o.vel[:, :2]
+    targets = jnp.concatenate([v_safe[:, None, :2], jnp.broadcast_to(
+        ring, (v_h.shape[0],) + ring.shape)], 1)  # (N, C, 2), candidate 0 = v_safe
+    k = jnp.arange(1, ESCAPE_HORIZON + 1, dtype=v_h.dtype)[:, None, None, None]  # (H,1,1,1)
+    vel_k = v_h[None, :, None] + jnp.clip(targets[None] - v_h[None, :, None],
+                                          -k * accel_dt, k * accel_dt)  # (H, N, C, 2)
+    moved = jnp.cumsum(vel_k, 0) * params.dt  # (H, N, C, 2) UAV displacement after k steps
+    drift = k[..., None] * params.dt * o.ob_vel[None, :, None]  # (H, N, 1, L, 2) obstacles
+    rel = o.ob_centre[None, :, None] + drift - moved[:, :, :, None]  # (H, N, C, L, 2)
+    clearance = jnp.sqrt(jnp.sum(rel ** 2, -1)) - reach[None, :, None]
+    clearance = jnp.where(beside[None, :, None], clearance, jnp.inf)
+    worst = jnp.min(clearance, axis=(0, 3))  # (N, C)
+    best = jnp.argmax(worst, -1)
+    trapped = worst[:, 0] < 0.0  # v_safe itself runs into a margin within the horizon
+    chosen = jnp.take_along_axis(targets, best[:, None, None], 1)[:, 0]
+    step = v_h + jnp.clip(chosen - v_h, -accel_dt, accel_dt)
+    return jnp.where(trapped[:, None], jnp.concatenate([step, v_safe[:, 2:]], -1), v_safe)
+
+
 def safety_filter(obs: jax.Array, action: jax.Array, params: EnvParams, shield: ShieldParams,
                   layout: ObsLayout) -> tuple[jax.Array, dict]:
     """obs (N, O) of UAVEnv with this layout, action (N, 3) -> (safe action (N, 3) in [-1, 1],
@@ -236,6 +275,8 @@ def safety_filter(obs: jax.Array, action: jax.Array, params: EnvParams, shield: 
         return jax.lax.scan(project, v, jnp.arange(limits.shape[1]))[0]
 
     v_safe = jax.lax.fori_loop(0, shield.iterations, sweep, v_nominal)
+    if layout.obstacle_velocity:  # a world with intruders: look ahead where they close in
+        v_safe = _escape(o, v_safe, params, shield)
     safe = jnp.clip((v_safe - o.vel) / accel_dt, -1.0, 1.0)
     violated = active & (jnp.einsum("nck,nk->nc", normals, v_nominal) > limits + 1e-6)
     change = jnp.sqrt(jnp.sum((safe - clean) ** 2, -1))

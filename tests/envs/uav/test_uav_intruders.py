@@ -150,13 +150,49 @@ def test_the_filter_escapes_along_the_wall_from_an_intruder_running_to_it(offset
     assert float(closest) > 5.0 + PARAMS.uav_radius
 
 
-def test_the_filter_cannot_outrun_an_intruder_faster_than_the_uav():
-    """The documented limit: an intruder closing at 16 m/s, faster than max_speed_h = 12, hits
-    the UAV however it brakes away (the constraint asks for a speed it cannot fly)."""
+@pytest.mark.parametrize("start, hit", [(145.0, False), (118.0, True)])
+def test_an_intruder_faster_than_the_uav_is_dodged_only_if_seen_in_time(start, hit):
+    """An intruder closing at 16 m/s, faster than max_speed_h = 12: backing away cannot work,
+    but the filter's look-ahead dodges sideways when it sees the intruder 39.5 m off (it
+    needs about 7 m sideways, 1.9 s at max_accel from rest, while the intruder flies 30 m);
+    seen 12.5 m off (the documented limit), no dodge is fast enough."""
     state = scene([[100.0, 100.0, 20.0], [20.0, 180.0, 20.0]], np.zeros((2, 3)),
-                  [100.0, 145.0, 5.0, 60.0], [0.0, -16.0])
-    crashed, _ = FLY[True](state, jnp.zeros((2, 3)), 20)  # 8 s: caught at y ~ 55 m
-    assert bool(crashed)
+                  [100.0, start, 5.0, 60.0], [0.0, -16.0])
+    crashed, _ = FLY[True](state, jnp.zeros((2, 3)), 20)
+    assert bool(crashed) == hit
+
+
+@pytest.mark.parametrize("first", [47.0, 53.0])
+def test_the_filter_escapes_two_intruders_closing_from_opposite_sides(first):
+    """A UAV between two intruders converging head on (the pincer behind most of the filtered
+    crashes left in UAV-dynamic-v0 before the look-ahead): the constraints of the two point
+    against each other, and projecting onto them cannot escape; the look-ahead moves the UAV
+    out of both paths."""
+    _, state = ENV.reset(jax.random.key(0), PARAMS)
+    env = UAVEnv(num_uavs=2, num_obstacles=1, grid_size=10, num_intruders=2)
+    params = env.default_params.replace(max_steps=120)
+    _, state = env.reset(jax.random.key(0), params)
+    state = state.replace(
+        pos=jnp.array([[100.0, 100.0, 20.0], [20.0, 180.0, 20.0]]), vel=jnp.zeros((2, 3)),
+        target=jnp.array([[190.0, 100.0, 20.0], [190.0, 180.0, 20.0]]),
+        obstacles=jnp.asarray([PARKED, [100.0, 100.0 + first, 5.0, 60.0],
+                               [100.0, 100.0 - first, 5.0, 60.0]], jnp.float32),
+        intruder_vel=jnp.array([[0.0, -5.0], [0.0, 5.0]]))
+
+    def fly(shielded):
+        flown = Shielded(env) if shielded else env
+        obs = env.observe(state, params)
+        s = flown.reset(jax.random.key(0), params)[1].replace(env_state=state, obs=obs) \
+            if shielded else state
+
+        def body(s, k):
+            _, s, _, _, info = flown.step(k, s, jnp.zeros((2, 3)), params)
+            return s, info["crashed"][0]
+
+        return jax.lax.scan(body, s, jax.random.split(jax.random.key(1), 24))[1][-1]
+
+    assert bool(jax.jit(lambda: fly(False))())
+    assert not bool(jax.jit(lambda: fly(True))())
 
 
 def test_the_reference_controller_reads_intruder_velocities_and_stays_bounded():
