@@ -110,7 +110,8 @@ class TradeOff(Experiment):
                    if c.name in records]
         flights += [self.fronts(ctx, c, sh) for g in methods.values() for c in g
                     if c.name in records for sh in (False, True)]
-        return order + flights + list(self.check_cells(ctx).values())
+        # A finished policy's flights first: they are cheap, and the tables fill seed by seed.
+        return flights + order + list(self.check_cells(ctx).values())
 
     # ------------------------------------------------------------------------------- report
     def report(self, ctx, records):
