@@ -308,7 +308,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         meta = export(args.run_dir, args.format, args.out, args.seed_index, args.weights,
                       args.shield, args.batch)
-    except (ConfigError, PolicyLoadError, ValueError) as err:
+    except (ConfigError, PolicyLoadError, ValueError, RuntimeError) as err:  # parity failed
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(f"wrote {args.out} ({args.format}, {meta['batch']} UAV(s) per call, hidden "
