@@ -8,9 +8,10 @@ from jaxuav.experiments.ctde import CTDEvsIndependent
 from jaxuav.experiments.planning_speed import PlanningSpeed
 from jaxuav.experiments.rnn import RNNPlacement
 from jaxuav.experiments.test_stage import TestStage
-from jaxuav.experiments.trade_off import TradeOff
+from jaxuav.experiments.trade_off import TradeOff, TradeOffProgressInTime
 
 EXPERIMENTS = {e.name: e for e in (CTDEvsIndependent(), RNNPlacement(), TestStage(),
-                                   PlanningSpeed(), TradeOff())}
+                                   PlanningSpeed(), TradeOff(),
+                                   TradeOffProgressInTime())}
 
 __all__ = ["EXPERIMENTS"]

@@ -75,24 +75,31 @@ def label(w) -> str:
 class TradeOff(Experiment):
     name = "trade-off"
     about = "fixed-weight front and weight-conditioned methods: does ω steer the behaviour?"
+    # What it trains (the module's constants; a variant of the experiment changes these).
+    front, corners, discounted, methods, check = FRONT, CORNERS, DISCOUNTED, METHODS, CHECK
+    objectives: list[str] = []  # env overrides of every cell: how the objectives are defined
 
     def fixed_groups(self, ctx: Context) -> dict[tuple, list]:
         """{(ω, variant): training cells per seed} (variants: VARIANTS)."""
-        front, corners = (QUICK_FRONT, QUICK_CORNERS) if ctx.quick else (FRONT, CORNERS)
+        front, corners = (QUICK_FRONT, QUICK_CORNERS) if ctx.quick else (self.front,
+                                                                          self.corners)
         which = [(w, "") for w in front] + [(w, "filter in training") for w in corners]
-        which += [] if ctx.quick else [(w, f"γ = {DISCOUNT}") for w in DISCOUNTED]
+        which += [] if ctx.quick else [(w, f"γ = {DISCOUNT}") for w in self.discounted]
         seeds = range(ctx.num_seeds(MIN_SEEDS))
-        return {(w, v): [ctx.train([f"env.reward_weights={list(w)}", *VARIANTS[v]], s)
+        return {(w, v): [self.train(ctx, [f"env.reward_weights={list(w)}", *VARIANTS[v]], s)
                          for s in seeds] for w, v in which}
 
     def method_groups(self, ctx: Context) -> dict[str, list]:
-        return {m: [ctx.train(o, s) for s in range(ctx.num_seeds(MIN_SEEDS))]
-                for m, o in METHODS.items() if not ctx.quick or m in QUICK_METHODS}
+        return {m: [self.train(ctx, o, s) for s in range(ctx.num_seeds(MIN_SEEDS))]
+                for m, o in self.methods.items() if not ctx.quick or m in QUICK_METHODS}
 
     def check_cells(self, ctx: Context) -> dict[tuple, object]:
-        return {w: ctx.train([f"env.reward_weights={list(w)}",
-                              f"total_timesteps={2 * ctx.steps}"], 0)
-                for w in (CHECK if not ctx.quick else QUICK_FRONT[:1])}
+        return {w: self.train(ctx, [f"env.reward_weights={list(w)}",
+                                    f"total_timesteps={2 * ctx.steps}"], 0)
+                for w in (self.check if not ctx.quick else QUICK_FRONT[:1])}
+
+    def train(self, ctx: Context, overrides: list[str], seed: int):
+        return ctx.train([*overrides, *self.objectives], seed)
 
     def filtered(self, ctx: Context, cell):
         """The filtered flight of a fixed policy on the scenarios it was evaluated on."""
@@ -348,4 +355,20 @@ def _check(records: dict, group: list, cell) -> dict:
         else None
     two = records[cell.name]["result"]["eval"] if cell.name in records else None
     return {"1x": text(one), "2x": text(two)}
+
+
+class TradeOffProgressInTime(TradeOff):
+    """The same front and methods with the progress term counted in r_time
+    (env.progress_in_time): the objectives the trade-off experiment's findings point to.
+    With progress in r_safety every safety weight pulls the UAVs home, so no safe fixed policy
+    surveys; with it in r_time "safe and coverage first" can be asked for. The discounted
+    variants are left out (γ = 0.999 changed nothing there), and the methods are the two that
+    differ (uniform ω, ω as relative importance)."""
+
+    name = "trade-off-progress-in-time"
+    about = "the trade-off experiment with progress toward the target counted in r_time"
+    discounted = []
+    methods = {m: METHODS[m] for m in QUICK_METHODS}
+    check = CHECK[:1]
+    objectives = ["env.progress_in_time=true"]
 

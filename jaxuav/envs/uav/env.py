@@ -137,7 +137,9 @@ class UAVEnv:
     Team reward, the same for every UAV: reward = alpha r_time + beta r_safety + gamma r_coverage
     with (alpha, beta, gamma) = reward_weights; each component is a mean over the N UAVs:
       r_time     = (1/N) sum_i [ -time_cost * flying_i + arrival_bonus * arrived_now_i ]
-      r_safety   = (1/N) [ progress_scale * sum_i (d_i - d_i')          (progress toward targets)
+                   (+ the progress term below where progress_in_time)
+      r_safety   = (1/N) [ progress_scale * sum_i (d_i - d_i')          (progress toward targets,
+                                                              unless progress_in_time)
                          - separation_penalty * sum_{i<j} max(0, 1 - d_ij / safe_distance)
                          - obstacle_penalty * sum_{i,m} max(0, 1 - g_im / obstacle_safe_distance)
                          - crash_penalty * #crashed_now - geofence_penalty * #fence contacts ]

@@ -28,14 +28,19 @@ def components(ev: StepEvents, params: EnvParams, num_cells: int) -> jax.Array:
     """(3,) float32: r_time, r_safety, r_coverage, each a mean over the N UAVs (see UAVEnv)."""
     n = ev.was_flying.shape[0]
     flying = ev.was_flying.astype(jnp.float32)
-    r_time = jnp.sum(-params.time_cost * flying + params.arrival_bonus * ev.arrived) / n
+    # Progress toward the target is the time objective's shaping (it pays for getting there)
+    # where progress_in_time; by default it is counted in r_safety, as it always was.
+    progress = params.progress_scale * jnp.sum(ev.progress)
+    progress_time = jnp.where(params.progress_in_time, progress, 0.0)
+    r_time = (jnp.sum(-params.time_cost * flying + params.arrival_bonus * ev.arrived)
+              + progress_time) / n
 
     pair = ev.was_flying[:, None] & ev.was_flying[None, :] & ~jnp.eye(n, dtype=bool)
     closeness = jnp.clip(1.0 - ev.separation / params.safe_distance, 0.0, 1.0)
     crowding = 0.5 * jnp.sum(jnp.where(pair, closeness, 0.0))  # each unordered pair once
     near = jnp.clip(1.0 - ev.obstacle_gap / params.obstacle_safe_distance, 0.0, 1.0)
     near_obstacles = jnp.sum(jnp.where(ev.was_flying[:, None], near, 0.0))
-    r_safety = (params.progress_scale * jnp.sum(ev.progress)
+    r_safety = (progress - progress_time
                 - params.separation_penalty * crowding
                 - params.obstacle_penalty * near_obstacles
                 - params.crash_penalty * jnp.sum(ev.crashed)

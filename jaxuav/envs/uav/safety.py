@@ -23,7 +23,8 @@ ray that sees a taller obstacle (n = the ray, d = its free distance; rays that e
 wall are left out: the geofence stops a UAV there, it does not crash it, and so are dropped
 rays, flagged missing), and each
 visible neighbour (n toward it, d = separation, margin collision_distance + uav_margin,
-assuming the neighbour keeps its velocity: n · v' <= n · v_neighbour + s(d)).
+assuming the neighbour keeps coming if it closes in, and not counting on it to go on
+receding: n · v' <= min(n · v_neighbour, 0) + s(d)).
 v' is projected onto the constraints by `iterations` sweeps of cyclic projection (each
 violated constraint removes exactly its excess along its n, so an action that violates
 nothing is returned unchanged), then turned back into an action and clipped to [-1, 1].
@@ -210,7 +211,10 @@ def _constraints(obs: jax.Array, params: EnvParams, shield: ShieldParams, layout
         dist = jnp.sqrt(jnp.sum(o.nb_rel_pos ** 2, -1) + 1e-12)
         toward = o.nb_rel_pos / dist[..., None]
         their_vel = o.vel[:, None, :] + o.nb_rel_vel
-        closing_ok = jnp.sum(toward * their_vel, -1) + speed(
+        # A neighbour flying away is not counted on to keep doing so (min(., 0)): the geofence
+        # stops one dead at a side wall, and one boxed in by others cannot go on; counting on
+        # it let a follower run into a leader stopped in an arena corner.
+        closing_ok = jnp.minimum(jnp.sum(toward * their_vel, -1), 0.0) + speed(
             dist, params.collision_distance + shield.uav_margin)
         add(toward, closing_ok, o.nb_visible, "uav")
     return (jnp.concatenate(normals, 1), jnp.concatenate(limits, 1),

@@ -100,6 +100,11 @@ class EnvParams:
     time_cost: float = 0.005  # per flying UAV per step
     arrival_bonus: float = 1.0  # per UAV, once, on arrival
     progress_scale: float = 0.01  # per metre of progress toward the target
+    # Which objective the progress term belongs to: r_safety (False, the paper's grouping and
+    # the default) or r_time (True). With it in r_safety every safety weight also pulls the UAVs
+    # home, so "safe and coverage first" cannot be asked for; with the default weights (1, 1, 1)
+    # the reward's sum is the same either way.
+    progress_in_time: bool = False
     separation_penalty: float = 0.05  # per pair per step at zero separation
     obstacle_safe_distance: float = 10.0  # m, gap to an obstacle under which r_safety penalises
     obstacle_penalty: float = 0.05  # per UAV and obstacle per step at zero gap

@@ -40,7 +40,8 @@ def fly(env, state, action, steps=120):
     return crashed[-1]
 
 
-# Each case: UAV 0 (and UAV 1 head-on) driven at full acceleration into the danger.
+# Each case: UAV 0 (and UAV 1 head-on or behind it) driven at full acceleration into the
+# danger.
 CASES = {
     "wall": ([[20.0, 100.0, 20.0], [20.0, 20.0, 20.0]], [[12.0, 0, 0], [0, 0, 0]],
              [[150.0, 100.0, 60.0, 59.0]], [[1.0, 0, 0], [0, 0, 0]]),
@@ -50,6 +51,10 @@ CASES = {
                 FAR, [[1.0, 0, 0], [-1.0, 0, 0]]),
     "dive": ([[100.0, 100.0, 40.0], [20.0, 20.0, 20.0]], [[0, 0, -4.0], [0, 0, 0]],
              FAR, [[0, 0, -1.0], [0, 0, 0]]),
+    # Two UAVs 6 m apart at full speed toward a side wall: the geofence stops the leader there
+    # dead, in one step, and a follower that counted on its velocity flies into it.
+    "convoy to a wall": ([[30.0, 100.0, 20.0], [36.0, 100.0, 20.0]],
+                         [[-12.0, 0, 0], [-12.0, 0, 0]], FAR, [[-1.0, 0, 0], [-1.0, 0, 0]]),
 }
 
 

@@ -368,6 +368,25 @@ def test_weighted_reward_and_changing_weights_does_not_retrace(J, scene, params,
                                           cells / g ** 2], rtol=1e-5, atol=1e-8)
 
 
+def test_progress_in_time_moves_the_progress_term_and_keeps_the_default_sum(J, scene, params):
+    """progress_in_time counts progress toward the target in r_time instead of r_safety: the
+    components change by exactly that term, their sum (the default weights' reward) does not,
+    and the same compiled step serves both (it is data)."""
+    s = scene(pos={0: [105, 105, 12], 1: [111, 105, 13]}, vel={0: [2, 0, 0], 1: [0, 3, 1]})
+    before = do_step(J, s, params)
+    traces = J.counts["step"]
+    after = do_step(J, s, params.replace(progress_in_time=True))
+    assert J.counts["step"] == traces, "progress_in_time retraced step"
+    p0, p1 = np.asarray(s.pos, float), before.s.pos.astype(float)
+    tgt = np.asarray(s.target, float)
+    term = 0.01 * (np.linalg.norm(tgt - p0, axis=-1) - np.linalg.norm(tgt - p1, axis=-1)).sum() / N
+    assert abs(term) > 1e-3  # the hand-built step does make progress
+    moved = after.info["reward_components"][0] - before.info["reward_components"][0]
+    np.testing.assert_allclose(moved, [term, -term, 0.0], rtol=1e-4, atol=1e-7)
+    np.testing.assert_allclose(after.reward, before.reward, rtol=1e-5, atol=1e-7)
+    np.testing.assert_array_equal(after.s.pos, before.s.pos)
+
+
 def test_termination_when_no_uav_flies(J, scene, params):
     s = scene(pos={3: [100, 100, 0.5]}, vel={3: [0, 0, -4]}, arrived={0: True, 1: True},
               crashed={2: True}, t=10)
