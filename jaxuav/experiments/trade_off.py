@@ -77,6 +77,7 @@ class TradeOff(Experiment):
     about = "fixed-weight front and weight-conditioned methods: does ω steer the behaviour?"
     # What it trains (the module's constants; a variant of the experiment changes these).
     front, corners, discounted, methods, check = FRONT, CORNERS, DISCOUNTED, METHODS, CHECK
+    quick_methods = QUICK_METHODS
     objectives: list[str] = []  # env overrides of every cell: how the objectives are defined
 
     def fixed_groups(self, ctx: Context) -> dict[tuple, list]:
@@ -91,7 +92,7 @@ class TradeOff(Experiment):
 
     def method_groups(self, ctx: Context) -> dict[str, list]:
         return {m: [self.train(ctx, o, s) for s in range(ctx.num_seeds(MIN_SEEDS))]
-                for m, o in self.methods.items() if not ctx.quick or m in QUICK_METHODS}
+                for m, o in self.methods.items() if not ctx.quick or m in self.quick_methods}
 
     def check_cells(self, ctx: Context) -> dict[tuple, object]:
         return {w: self.train(ctx, [f"env.reward_weights={list(w)}",
@@ -369,6 +370,7 @@ class TradeOffProgressInTime(TradeOff):
     about = "the trade-off experiment with progress toward the target counted in r_time"
     discounted = []
     methods = {m: METHODS[m] for m in QUICK_METHODS}
+    quick_methods = QUICK_METHODS[1:]  # --quick: the code paths are the trade-off's own
     check = CHECK[:1]
     objectives = ["env.progress_in_time=true"]
 

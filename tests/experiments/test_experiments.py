@@ -18,7 +18,8 @@ from jaxuav.host.session import run
 
 FIGURES = {"ctde-vs-independent": "ctde-vs-independent.png",
            "rnn-placement": "rnn-placement.png", "test-stage": "test-stage.png",
-           "planning-speed": "planning-speed.png", "trade-off": "trade-off-behaviour.png"}
+           "planning-speed": "planning-speed.png", "trade-off": "trade-off-behaviour.png",
+           "trade-off-progress-in-time": "trade-off-behaviour.png"}
 
 
 @pytest.fixture(scope="module")
@@ -111,6 +112,13 @@ def test_quick_tables_hold_every_promised_row(quick):
         assert set(r["return_minus_fixed"]) == {"(0.00, 0.50, 0.50)", "(0.00, 0.00, 1.00)"}
         assert {"return_at_least_fixed", "filtered_crashes"} <= set(r["goals"])
     assert set(trade["check_2x"]) == {"(0.00, 0.50, 0.50)"}
+    # The same front under progress in r_time: every one of its policies trained so.
+    variant = json.loads((quick / "trade-off-progress-in-time" / "results.json").read_text())
+    assert set(variant["front"]) == set(trade["front"])
+    assert set(variant["methods"]) == {"ω as relative importance"}
+    trained = {p.name for p in (quick / "cells").iterdir() if not p.name.startswith(
+        ("fly-", "front-"))}
+    assert len({n for n in trained if "env.progress_in_time=true" in n}) == 2 * 2 + 2 + 1
     speed = json.loads((quick / "planning-speed" / "results.json").read_text())
     assert {(r["num_uavs"], r["planner"]) for r in speed["rows"]} == {
         (n, p) for n in (2, 4) for p in ("MAPPO policy", "MAPPO policy + filter",

@@ -44,7 +44,8 @@ would run into a side wall of the arena (the intruder sweeps the ground up to th
 it turns), the constraint is taken along the wall instead (`_along_walls`). It cannot prevent: hazards it does
 not see (outside the sensing radius, or between range rays beyond the L nearest obstacle
 slots); several constraints that cannot all be met within the action box (it then brakes
-as hard as the box allows; in a world with intruders, where the projected velocity would
+as hard as the box allows, e.g. a UAV squeezed along a wall between a neighbour held in an
+arena corner and others pressing behind it; in a world with intruders, where the projected velocity would
 still enter an obstacle's margin within ESCAPE_HORIZON steps, as between two intruders closing
 from opposite sides, the look-ahead `_escape` takes one step toward the horizontal velocity that
 keeps the largest clearance, which is a search, not a guarantee); an intruder faster than the
