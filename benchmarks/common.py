@@ -30,6 +30,23 @@ def machine() -> dict:
             "device": str(jax.devices()[0])}
 
 
+def compile_and_time(jitted, args: tuple, repeats: int) -> tuple[float, float]:
+    """(compile s, best run s of `repeats`) of jax.jit-ed `jitted` at `args`, after one warm-up
+    run (first runs pay allocation and thread start)."""
+    import time
+
+    t0 = time.perf_counter()
+    compiled = jitted.lower(*args).compile()
+    compile_s = time.perf_counter() - t0
+    jax.block_until_ready(compiled(*args))
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(compiled(*args))
+        best = min(best, time.perf_counter() - t0)
+    return compile_s, best
+
+
 def write_results(path: str, payload: dict) -> None:
     """Write {"machine": ..., **payload} as JSON to path, creating its folder."""
     os.makedirs(os.path.dirname(path) or ".", exist_ok=True)

@@ -6,7 +6,9 @@ and vmap), envs (16, 64, 256), recurrent training sequences (10-step chunks, who
 rollouts), rnn (both, none), UAVs (2, 4, 8), the safety filter in training (shield=train) and
 weight conditioning (weights=conditioned, with its vector critic), and JaxMARL MAPPO-RNN's
 default sizes (`JAXMARL_SIZES`: 3 UAVs, 128-step rollouts, GRU of 128, 4 x 4 minibatches) with
-whole-rollout BPTT as JaxMARL trains (chunk 0) and with 16-step chunks.
+whole-rollout BPTT as JaxMARL trains (chunk 0) and with 16-step chunks, and CrazyRL's MAPPO
+sizes (`CRAZYRL_SIZES`: no RNN, tanh MLPs of 256, 16 envs x 128, 2 x 2) on the UAV env and on
+RendezvousEnv with 4 agents (`--crazyrl`: only those).
 Each case compiles a chunk of updates, runs it once to warm up, then times it (best of
 --repeats). FLOPs are counted from the layer sizes (`network_flops`: the matmuls of the rollout's
 forward passes and of every epoch's forward and backward passes, backward = 2 x forward; XLA's
@@ -15,6 +17,7 @@ own cost analysis counts a loop body once, so it cannot be used here), and the f
 
     python benchmarks/train_throughput.py [--quick] [--updates 2] [--repeats 2]
     python benchmarks/train_throughput.py --only shield=train weights=conditioned
+    python benchmarks/train_throughput.py --crazyrl
 """
 
 from __future__ import annotations
@@ -40,6 +43,23 @@ JAXMARL_SIZES = {"num_steps": 128, "update_epochs": 4, "num_minibatches": 4, "fc
                  "rnn_size": 128, "cell": "gru", "env.num_uavs": 3}
 
 
+# CrazyRL's fully-jitted MAPPO (its learning/mappo/mappo_jax.py defaults): no RNN, tanh MLPs of
+# 256, 16 envs x 128 steps, 2 epochs x 2 minibatches, 4 drones. jaxuav's torso without an RNN is
+# fc -> rnn_size -> fc, one hidden layer more than CrazyRL's two.
+CRAZYRL_SIZES = {"rnn": "none", "fc_size": 256, "rnn_size": 256, "activation": "tanh",
+                 "num_steps": 128, "update_epochs": 2, "num_minibatches": 2,
+                 "chunk_length": 0}
+
+
+def crazyrl_cases() -> list[dict]:
+    """CrazyRL's sizes on the UAV env (4 UAVs) and on RendezvousEnv with 4 agents (obs 12,
+    global state 52, 2-d actions: as small as CrazyRL's Catch)."""
+    rendezvous = {k: v for k, v in BASE.items() if k != "env.num_uavs"}
+    return [dict(BASE, **CRAZYRL_SIZES),
+            dict(rendezvous, **CRAZYRL_SIZES, **{"env.id": "Rendezvous-v0",
+                                                 "env.num_agents": 4})]
+
+
 def cases(quick: bool) -> list[dict]:
     out = [dict(BASE)]
     seeds = [8] if quick else [4, 8, 16]
@@ -50,7 +70,7 @@ def cases(quick: bool) -> list[dict]:
     out += [dict(BASE, **{"env.num_uavs": n}) for n in ([8] if quick else [2, 8])]
     out += [dict(BASE, shield="train"), dict(BASE, weights="conditioned")]
     out += [dict(BASE, **JAXMARL_SIZES, chunk_length=c) for c in (0, 16)]
-    return out
+    return out + crazyrl_cases()
 
 
 def _value(text: str):
@@ -101,6 +121,8 @@ def main() -> None:
     ap.add_argument("--updates", type=int, default=2, help="updates per timed chunk")
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--quick", action="store_true", help="fewer cases")
+    ap.add_argument("--crazyrl", action="store_true",
+                    help="only CrazyRL's sizes (the UAV env and RendezvousEnv)")
     ap.add_argument("--only", nargs="+", metavar="KEY=VALUE",
                     help="time only the base case and the base case with each of these "
                          "changes (KEY=VALUE,KEY=VALUE for several keys at once), e.g. "
@@ -114,20 +136,24 @@ def main() -> None:
             f"{'steps/s':>9} {'per seed':>9} {'GFLOP/s':>8} {'of peak':>7}  other")
     print(head)
     rows = []
-    chosen = cases(args.quick) if not args.only else [dict(BASE)] + [
+    chosen = crazyrl_cases() if args.crazyrl else cases(args.quick) if not args.only else [
+        dict(BASE)] + [
         dict(BASE, **{k: _value(v) for k, v in (kv.split("=", 1) for kv in o.split(","))})
         for o in args.only]
     for case in chosen:
         r = measure(case, args.updates, args.repeats)
         rows.append(r)
         print(f"{r['num_seeds']:>5} {r['seed_mode']:>10} {r['num_envs']:>5} {r['rnn']:>5} "
-              f"{r['chunk_length']:>5} {r['env.num_uavs']:>4} {r['compile_s']:>9.1f} "
+              f"{r['chunk_length']:>5} {r.get('env.num_uavs', r.get('env.num_agents')):>4} "
+              f"{r['compile_s']:>9.1f} "
               f"{r['env_steps_per_s']:>9,.0f} "
               f"{r['env_steps_per_s_per_seed']:>9,.0f} {r['gflops_per_s']:>8.1f} "
               f"{r['gflops_per_s'] / args.peak_gflops:>7.0%}  "
               f"{'shield=train ' if r['shield'] == 'train' else ''}"
               f"{'weights=conditioned' if r['weights'] == 'conditioned' else ''}"
-              f"{'JaxMARL sizes' if JAXMARL_SIZES.items() <= r.items() else ''}", flush=True)
+              f"{'JaxMARL sizes' if JAXMARL_SIZES.items() <= r.items() else ''}"
+              f"{'CrazyRL sizes ' if CRAZYRL_SIZES.items() <= r.items() else ''}"
+              f"{r.get('env.id', '')}", flush=True)
     write_results(args.out, {"updates_per_chunk": args.updates, "results": rows})
 
 
