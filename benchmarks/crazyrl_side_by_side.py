@@ -5,8 +5,8 @@ drones, tanh MLPs of 2 x 256, a Gaussian policy, a centralised critic, 2 epochs 
 minibatches) at 16 envs x 128 steps, against jaxuav's trainer at the same sizes
 (`CRAZYRL_SIZES` of train_throughput.py) on RendezvousEnv with 4 agents (obs 12, global state
 52, 2-d actions: as small as Catch, so the trainers are what differs) and on jaxuav's own UAV
-env with 4 UAVs. jaxuav's torso without an RNN has one hidden layer of 256 more than
-CrazyRL's (fc -> rnn_size -> fc), so its networks do more work per step, not less.
+env with 4 UAVs. The networks are the same: two hidden layers of 256 (jaxuav's rnn = "none"
+with rnn_size = 0), a Gaussian head with a state-independent standard deviation.
 
 Each side runs in a fresh interpreter, one after the other, in ABBA order over --pairs pairs;
 the ratio within a pair is what means something on a machine whose speed drifts. Each side

@@ -63,7 +63,8 @@ def measure(num_envs: int, num_uavs: int, num_steps: int, repeats: int = 3,
     env_steps = num_envs * num_steps
     return {"env_id": env_id, "num_envs": num_envs, "num_uavs": num_uavs, "num_steps": num_steps,
             "compile_s": compile_s, "run_s": best, "env_steps_per_s": env_steps / best,
-            "uav_steps_per_s": env_steps * num_uavs / best}
+            "uav_steps_per_s": env_steps * num_uavs / best,
+            "us_per_uav_step": 1e6 * best / (env_steps * num_uavs)}
 
 
 def main() -> None:
@@ -77,7 +78,7 @@ def main() -> None:
     args = ap.parse_args()
     rows = []
     print(f"{'env':<14} {'envs':>6} {'uavs':>4} {'compile s':>9} {'env-steps/s':>13} "
-          f"{'UAV-steps/s':>13}")
+          f"{'UAV-steps/s':>13} {'µs/UAV-step':>11}")
     for round_ in range(args.rounds):
         for num_uavs in args.uavs:
             for num_envs in args.envs:
@@ -87,8 +88,8 @@ def main() -> None:
                     r = {**measure(num_envs, num_uavs, steps, env_id=env_id), "round": round_}
                     rows.append(r)
                     print(f"{env_id:<14} {num_envs:>6} {num_uavs:>4} {r['compile_s']:>9.2f} "
-                          f"{r['env_steps_per_s']:>13,.0f} {r['uav_steps_per_s']:>13,.0f}",
-                          flush=True)
+                          f"{r['env_steps_per_s']:>13,.0f} {r['uav_steps_per_s']:>13,.0f} "
+                          f"{r['us_per_uav_step']:>11.3f}", flush=True)
     write_results(args.out, {"results": rows})
 
 

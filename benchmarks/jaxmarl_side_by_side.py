@@ -5,7 +5,8 @@ JaxMARL's own training script (a JaxMARL checkout's `baselines/MAPPO/mappo_rnn_m
 `baselines/IPPO/ippo_ff_mpe.py` for the feed-forward case, each with its config file's
 defaults) against jaxuav at the same sizes: 16 envs, 128-step rollouts, 4 epochs x 4
 minibatches, tanh; MAPPO-RNN: FC and GRU of 128, a centralised critic, whole-rollout BPTT as
-JaxMARL trains; IPPO-FF: no RNN, layers of 64, a critic per agent on its own observation.
+JaxMARL trains; IPPO-FF: no RNN, two layers of 64 (rnn_size 0), a critic per agent on its own
+observation.
 --env mpe runs jaxuav's trainer on JaxMARL's own MPE simple_spread (3 agents, through
 `from_jaxmarl`, registry id MPE-simple-spread-v3): the same env, so only the trainers differ,
 except for the action head (JaxMARL's scripts act through a categorical over the 5 discrete
@@ -122,7 +123,7 @@ def jaxuav_case(env: str, recurrent: bool, jaxmarl_config: dict | None = None) -
         case = dict(BASE, **JAXMARL_SIZES, chunk_length=0)
     else:
         case = dict(BASE, **dict(JAXMARL_SIZES, rnn="none", critic="local", fc_size=64,
-                                 rnn_size=64), chunk_length=0)
+                                 rnn_size=0), chunk_length=0)
     if env == "mpe":
         case.pop("env.num_uavs")
         case.update({"env.id": MPE, "activation": "tanh"})

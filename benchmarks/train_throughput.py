@@ -7,7 +7,7 @@ rollouts), rnn (both, none), UAVs (2, 4, 8), the safety filter in training (shie
 weight conditioning (weights=conditioned, with its vector critic), and JaxMARL MAPPO-RNN's
 default sizes (`JAXMARL_SIZES`: 3 UAVs, 128-step rollouts, GRU of 128, 4 x 4 minibatches) with
 whole-rollout BPTT as JaxMARL trains (chunk 0) and with 16-step chunks, and CrazyRL's MAPPO
-sizes (`CRAZYRL_SIZES`: no RNN, tanh MLPs of 256, 16 envs x 128, 2 x 2) on the UAV env and on
+sizes (`CRAZYRL_SIZES`: no RNN, tanh MLPs of 2 x 256, 16 envs x 128, 2 x 2) on the UAV env and on
 RendezvousEnv with 4 agents (`--crazyrl`: only those).
 Each case compiles a chunk of updates, runs it once to warm up, then times it (best of
 --repeats). FLOPs are counted from the layer sizes (`network_flops`: the matmuls of the rollout's
@@ -43,10 +43,9 @@ JAXMARL_SIZES = {"num_steps": 128, "update_epochs": 4, "num_minibatches": 4, "fc
                  "rnn_size": 128, "cell": "gru", "env.num_uavs": 3}
 
 
-# CrazyRL's fully-jitted MAPPO (its learning/mappo/mappo_jax.py defaults): no RNN, tanh MLPs of
-# 256, 16 envs x 128 steps, 2 epochs x 2 minibatches, 4 drones. jaxuav's torso without an RNN is
-# fc -> rnn_size -> fc, one hidden layer more than CrazyRL's two.
-CRAZYRL_SIZES = {"rnn": "none", "fc_size": 256, "rnn_size": 256, "activation": "tanh",
+# CrazyRL's fully-jitted MAPPO (learning/fulljax/mappo_fulljax.py): no RNN, tanh MLPs of
+# 2 x 256 (rnn_size 0: no middle layer), 16 envs x 128 steps, 2 epochs x 2 minibatches, 4 drones.
+CRAZYRL_SIZES = {"rnn": "none", "fc_size": 256, "rnn_size": 0, "activation": "tanh",
                  "num_steps": 128, "update_epochs": 2, "num_minibatches": 2,
                  "chunk_length": 0}
 
@@ -83,6 +82,8 @@ def network_flops(config, obs_size: int, critic_size: int) -> float:
     gates = {"lstm": 4, "gru": 3}[config.cell]
 
     def torso(inp: int, recurrent: bool) -> float:
+        if not recurrent and h == 0:  # FC -> FC, no middle layer
+            return 2.0 * (inp * f + f * f)
         middle = (f * gates * h + h * gates * h) if recurrent else f * h
         return 2.0 * (inp * f + middle + h * f)
 

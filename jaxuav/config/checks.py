@@ -21,9 +21,13 @@ def problems(c: Config, env_ok: bool = True) -> list[str]:
             p.append(msg)
 
     for key in ("num_envs", "num_steps", "num_seeds", "update_epochs", "num_minibatches",
-                "fc_size", "rnn_size", "updates_per_chunk", "checkpoint_every",
+                "fc_size", "updates_per_chunk", "checkpoint_every",
                 "keep_checkpoints", "total_timesteps", "shield_iterations"):
         need(getattr(c, key) >= 1, f"{key}: must be >= 1, got {getattr(c, key)}")
+    need(c.rnn_size >= (0 if c.rnn == "none" else 1),
+         f"rnn_size: must be >= 1 with a recurrent layer (rnn = \"{c.rnn}\"), got {c.rnn_size}; "
+         f"0 (no middle layer) is for rnn = \"none\"" if c.rnn != "none" else
+         f"rnn_size: must be >= 0, got {c.rnn_size}")
     need(c.seed >= 0, f"seed: must be >= 0, got {c.seed}")
     need(c.devices == "auto" or c.devices >= 1,
          f"devices: must be >= 1 or \"auto\", got {c.devices}")

@@ -44,7 +44,8 @@ class NetworkConfig:
     rnn: Literal["both", "actor", "critic", "none"] = "both"
     cell: Literal["lstm", "gru"] = "lstm"
     fc_size: int = 128
-    rnn_size: int = 64
+    rnn_size: int = 64  # the recurrent layer's width; with rnn = "none" the middle FC layer's,
+    #                     0 for none (FC -> FC -> head, as most feed-forward MAPPO code)
     activation: Literal["relu", "tanh"] = "relu"
     init_log_std: float = -0.5
     frames: int = 1  # frame stacking: actor and critic read their last `frames` inputs

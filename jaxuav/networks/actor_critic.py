@@ -19,7 +19,8 @@ _ACTIVATIONS = {"relu": nn.relu, "tanh": nn.tanh}
 
 
 class Torso(nn.Module):
-    """FC(fc_size) -> recurrent(rnn_size), or FC(rnn_size) when cell is None -> FC(fc_size).
+    """FC(fc_size) -> recurrent(rnn_size), or FC(rnn_size) when cell is None -> FC(fc_size);
+    with cell None and rnn_size 0, FC(fc_size) -> FC(fc_size) (no middle layer).
     cell "stack": no recurrent layer, the input is the last `frames` inputs (frame stacking,
     `stack_frames`), then as for None."""
 
@@ -35,7 +36,8 @@ class Torso(nn.Module):
             x, hidden = stack_frames(hidden, x, resets)
         x = act(nn.Dense(self.fc_size, kernel_init=orthogonal(2 ** 0.5))(x))
         if self.cell in (None, "stack"):
-            x = act(nn.Dense(self.rnn_size, kernel_init=orthogonal(2 ** 0.5))(x))
+            if self.rnn_size:
+                x = act(nn.Dense(self.rnn_size, kernel_init=orthogonal(2 ** 0.5))(x))
         else:
             x, hidden = RecurrentCore(self.cell, self.rnn_size)(hidden, x, resets)
         x = act(nn.Dense(self.fc_size, kernel_init=orthogonal(2 ** 0.5))(x))

@@ -95,6 +95,22 @@ def test_frame_stacking_needs_networks_without_a_recurrent_layer():
         smoke("frames=0", "rnn=none")
 
 
+def test_feed_forward_networks_without_a_middle_layer():
+    """rnn = "none" with rnn_size = 0: FC -> FC -> head (two hidden layers, as CrazyRL's and
+    JaxMARL's feed-forward MAPPO), and it trains; a recurrent layer of width 0 is refused."""
+    config = smoke("rnn=none", "rnn_size=0", "fc_size=24")
+    trainer = Trainer(config)
+    state, metrics = jax.jit(make_train(config))(jax.random.key(0))
+    kernels = [leaf.shape for path, leaf in jax.tree_util.tree_leaves_with_path(
+        state.params) if "kernel" in jax.tree_util.keystr(path)]
+    obs, critic = trainer.raw_env.obs_size, trainer.critic_size
+    assert sorted(kernels) == sorted([(obs, 24), (24, 24), (24, 3),
+                                      (critic, 24), (24, 24), (24, 1)])
+    assert np.all(np.isfinite(np.asarray(metrics["return"])))
+    with pytest.raises(ConfigError, match='rnn_size: must be >= 1 with a recurrent layer'):
+        smoke("rnn_size=0")
+
+
 @pytest.mark.parametrize("cell", ["lstm", "gru"])
 def test_recurrent_backward_pass_equals_autodiff(cell):
     """The hand-written backward pass of the sequence loop gives autodiff's gradients, for
