@@ -330,8 +330,8 @@ def _safe_reach(rows: dict) -> dict:
 
 def _goals(result: dict, safe: dict) -> dict:
     """The issue's goals for one method, from its filtered flights and the safe fixed reach."""
-    goals = {"return_at_least_fixed": all(v["holds"]
-                                          for v in result["return_minus_fixed"].values())}
+    versus = result["return_minus_fixed"].values()
+    goals = {"return_at_least_fixed": all(v["holds"] for v in versus) if versus else None}
     span = result["coverage_span_filtered"]
     if safe["coverage"] and safe["coverage"][1] > safe["coverage"][0]:
         share = (span[1] - span[0]) / (safe["coverage"][1] - safe["coverage"][0])
@@ -369,7 +369,11 @@ class TradeOffProgressInTime(TradeOff):
     name = "trade-off-progress-in-time"
     about = "the trade-off experiment with progress toward the target counted in r_time"
     discounted = []
-    methods = {m: METHODS[m] for m in QUICK_METHODS}
+    # Seed 0's two methods followed ω no better than under progress in r_safety (while the
+    # fixed front widened 4x), so the third trains ω as relative importance 4x as long.
+    methods = {**{m: METHODS[m] for m in QUICK_METHODS},
+               "ω as relative importance, 4x steps": [*METHODS["ω as relative importance"],
+                                                        "total_timesteps=4000000"]}
     quick_methods = QUICK_METHODS[1:]  # --quick: the code paths are the trade-off's own
     check = CHECK[:1]
     objectives = ["env.progress_in_time=true"]
