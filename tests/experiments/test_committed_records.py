@@ -16,7 +16,7 @@ CELLS = ROOT / "benchmarks" / "results" / "experiments"
 
 
 @pytest.mark.parametrize("name", ["rnn-placement", "ctde-vs-independent", "test-stage",
-                                  "planning-speed"])
+                                  "planning-speed", "trade-off", "trade-off-progress-in-time"])
 def test_committed_cells_give_the_committed_report(tmp_path, name):
     """Every cell is found under its committed name with a matching spec (no cell is
     missing or refused), and the report made from them is the committed one, byte for byte."""
