@@ -26,8 +26,9 @@ chunk of --updates updates (`jaxuav.host.compiled.Chunk`, as training runs them)
 --curves STEPS trains each side for STEPS env steps (--seeds seeds each, both with the JaxMARL
 config's learning rate, entropy coefficient and annealing) and records the mean episode return
 per update: JaxMARL's as its own logging callback computes it (caught instead of sent to
-wandb; divided by the number of agents, which its log wrapper multiplies it by), jaxuav's from its metrics (the team reward, the mean of the agents' rewards, which
-simple_spread's agents share but for their own collisions).
+wandb; divided by the number of agents, which its log wrapper multiplies it by), jaxuav's from
+its metrics (the team reward, the mean of the agents' rewards, which simple_spread's agents
+share but for their own collisions).
 
     git clone https://github.com/FLAIROx/JaxMARL
     python benchmarks/jaxmarl_side_by_side.py --script JaxMARL/baselines/MAPPO/mappo_rnn_mpe.py

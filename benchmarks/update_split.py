@@ -2,8 +2,8 @@
 actor's and critic's forward passes), and the PPO update (GAE, epochs x minibatches), each
 compiled and timed on its own at a case's sizes.
 
-    python benchmarks/update_split.py                     # CrazyRL's sizes on RendezvousEnv and the UAV env
-    python benchmarks/update_split.py --case default      # the default config
+    python benchmarks/update_split.py                 # CrazyRL's sizes, RendezvousEnv and UAV env
+    python benchmarks/update_split.py --case default  # the default config
 
 The env alone is `num_steps` steps of the auto-resetting, vmapped env under random actions;
 the rollout is `jaxuav.mappo.rollout.rollout`; the update is `make_batch` + `ppo_update` on

@@ -45,10 +45,10 @@ it turns), the constraint is taken along the wall instead (`_along_walls`). It c
 not see (outside the sensing radius, or between range rays beyond the L nearest obstacle
 slots); several constraints that cannot all be met within the action box (it then brakes
 as hard as the box allows, e.g. a UAV squeezed along a wall between a neighbour held in an
-arena corner and others pressing behind it; in a world with intruders, where the projected velocity would
-still enter an obstacle's margin within ESCAPE_HORIZON steps, as between two intruders closing
-from opposite sides, the look-ahead `_escape` takes one step toward the horizontal velocity that
-keeps the largest clearance, which is a search, not a guarantee); an intruder faster than the
+arena corner and others pressing behind it; in a world with intruders, where the projected
+velocity would still enter an obstacle's margin within ESCAPE_HORIZON steps, as between two
+intruders closing from opposite sides, the look-ahead `_escape` takes one step toward the
+horizontal velocity that keeps the largest clearance, which is a search, not a guarantee); an intruder faster than the
 UAV seen too late to dodge; neighbours that accelerate toward it, or two filtered UAVs that
 swerve the same way; gusts beyond the bound; and the speed limit, which may rescale the
 corrected velocity. Non-finite entries of the action are replaced by 0 first, as the env
