@@ -35,7 +35,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 NUM_ENVS, NUM_STEPS = 16, 128  # the sizes of the comparison (CrazyRL's default: 128 x 10)
 
 
-def _stub(name: str) -> None:
+def _stand_in(name: str) -> None:
     """An empty module (and its parents) whose every attribute is a do-nothing class."""
     parts = name.split(".")
     for i in range(1, len(parts) + 1):
@@ -56,7 +56,7 @@ def _import_crazyrl(checkout: str):
         except ModuleNotFoundError as err:
             if err.name in ("jax_dataclasses",) or err.name.startswith(("crazy_rl", "learning")):
                 raise
-            _stub(err.name)
+            _stand_in(err.name)
     raise ImportError("CrazyRL's imports could not be satisfied")
 
 
