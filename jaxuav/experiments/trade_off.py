@@ -370,10 +370,20 @@ class TradeOffProgressInTime(TradeOff):
     about = "the trade-off experiment with progress toward the target counted in r_time"
     discounted = []
     # Seed 0's two methods followed ω no better than under progress in r_safety (while the
-    # fixed front widened 4x), so the third trains ω as relative importance 4x as long.
+    # fixed front widened 4x), so the third trains ω as relative importance 4x as long. It
+    # followed the coverage weight but learnt neither corner of the front's ends (hovering
+    # at safety only, the fastest line at time first), which uniform ω seldom draws: the
+    # fourth draws ω near the corners (Dirichlet 0.3), and the fifth also trains through
+    # the filter, as the fixed policies without safety weight that reach those ends were.
     methods = {**{m: METHODS[m] for m in QUICK_METHODS},
                "ω as relative importance, 4x steps": [*METHODS["ω as relative importance"],
-                                                        "total_timesteps=4000000"]}
+                                                        "total_timesteps=4000000"],
+               "ω near the corners as relative importance, 4x steps": [
+                   *METHODS["ω near the corners"], "objective_scale=batch",
+                   "total_timesteps=4000000"],
+               "ω near the corners as relative importance, 4x steps, filter in training": [
+                   *METHODS["ω near the corners"], "objective_scale=batch",
+                   "total_timesteps=4000000", "shield=train"]}
     quick_methods = QUICK_METHODS[1:]  # --quick: the code paths are the trade-off's own
     check = CHECK[:1]
     objectives = ["env.progress_in_time=true"]

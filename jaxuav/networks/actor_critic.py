@@ -18,6 +18,15 @@ from jaxuav.networks.recurrent import Hidden, RecurrentCore, stack_frames
 _ACTIVATIONS = {"relu": nn.relu, "tanh": nn.tanh}
 
 
+def dense(features: int, kernel_init, x: jax.Array) -> jax.Array:
+    """nn.Dense over the last axis of x (..., D), applied to x flattened to (-1, D): XLA:CPU
+    compiles the weight gradient of a (T, B, D) input, a product contracting two axes, at half
+    the speed of the same product on (T B, D) (benchmarks/RESULTS.md). Same parameters and
+    names as nn.Dense; call it inside a compact method."""
+    y = nn.Dense(features, kernel_init=kernel_init)(x.reshape(-1, x.shape[-1]))
+    return y.reshape(*x.shape[:-1], features)
+
+
 class Torso(nn.Module):
     """FC(fc_size) -> recurrent(rnn_size), or FC(rnn_size) when cell is None -> FC(fc_size);
     with cell None and rnn_size 0, FC(fc_size) -> FC(fc_size) (no middle layer).
@@ -34,13 +43,13 @@ class Torso(nn.Module):
         act = _ACTIVATIONS[self.activation]
         if self.cell == "stack":
             x, hidden = stack_frames(hidden, x, resets)
-        x = act(nn.Dense(self.fc_size, kernel_init=orthogonal(2 ** 0.5))(x))
+        x = act(dense(self.fc_size, orthogonal(2 ** 0.5), x))
         if self.cell in (None, "stack"):
             if self.rnn_size:
-                x = act(nn.Dense(self.rnn_size, kernel_init=orthogonal(2 ** 0.5))(x))
+                x = act(dense(self.rnn_size, orthogonal(2 ** 0.5), x))
         else:
             x, hidden = RecurrentCore(self.cell, self.rnn_size)(hidden, x, resets)
-        x = act(nn.Dense(self.fc_size, kernel_init=orthogonal(2 ** 0.5))(x))
+        x = act(dense(self.fc_size, orthogonal(2 ** 0.5), x))
         return x, hidden
 
 
@@ -62,7 +71,7 @@ class Actor(nn.Module):
     def __call__(self, hidden: Hidden, obs: jax.Array, resets: jax.Array):
         x, hidden = Torso(self.fc_size, self.rnn_size, self.cell, self.activation)(
             hidden, obs, resets)
-        mean = nn.Dense(self.action_size, kernel_init=orthogonal(0.01))(x)
+        mean = dense(self.action_size, orthogonal(0.01), x)
         log_std = self.param("log_std", nn.initializers.constant(self.init_log_std),
                              (self.action_size,))
         return distrax.MultivariateNormalDiag(mean, jnp.exp(log_std) * jnp.ones_like(mean)), hidden
@@ -82,5 +91,5 @@ class Critic(nn.Module):
     def __call__(self, hidden: Hidden, x: jax.Array, resets: jax.Array):
         x, hidden = Torso(self.fc_size, self.rnn_size, self.cell, self.activation)(
             hidden, x, resets)
-        value = nn.Dense(max(self.num_values, 1), kernel_init=orthogonal(1.0))(x)
+        value = dense(max(self.num_values, 1), orthogonal(1.0), x)
         return (value if self.num_values else value[..., 0]), hidden

@@ -80,7 +80,8 @@ class RecurrentCore(nn.Module):
         w_x = self.param("w_x", nn.initializers.lecun_normal(), (x.shape[-1], gates * self.size))
         w_h = self.param("w_h", orthogonal(), (self.size, gates * self.size))
         b = self.param("b", nn.initializers.zeros, (gates * self.size,))
-        x_proj = x @ w_x + b  # (T, B, gates * H), all steps at once
+        # (T, B, gates * H), all steps at once, as one (T B, D) product (see `dense`)
+        x_proj = (x.reshape(-1, x.shape[-1]) @ w_x + b).reshape(*x.shape[:-1], -1)
         if x.shape[0] == 1:  # acting: one step, no loop to pay for
             carry = tuple(jnp.where(resets[0, :, None], 0.0, c) for c in hidden)
             hidden, _ = _FORWARD[self.cell](carry, x_proj[0], w_h)
@@ -186,7 +187,9 @@ def _scan_cells_bwd(cell, residuals, cotangents):
 
     d_hidden0, (d_hz, d_x) = jax.lax.scan(body, d_hidden, (d_outputs, saved, resets),
                                           reverse=True)
-    d_w_h = jnp.einsum("tbh,tbg->hg", saved[0], d_hz)  # one matmul over every step
+    # One matmul over every step, on (T B, .) operands: XLA:CPU compiles the two-axis
+    # contraction of the (T, B, .) ones at half the speed.
+    d_w_h = saved[0].reshape(-1, saved[0].shape[-1]).T @ d_hz.reshape(-1, d_hz.shape[-1])
     return d_w_h, d_x, None, d_hidden0
 
 

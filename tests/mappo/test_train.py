@@ -111,6 +111,41 @@ def test_feed_forward_networks_without_a_middle_layer():
         smoke("rnn_size=0")
 
 
+def test_dense_on_flattened_sequences_is_nn_dense():
+    """The networks' layers flatten (T, B, D) to (T B, D) for speed: the parameters (names and
+    shapes, so existing checkpoints and policy files load), outputs and gradients are those of
+    nn.Dense on the (T, B, D) input."""
+    import flax.linen as nn
+
+    from jaxuav.networks.actor_critic import dense
+
+    init = nn.initializers.lecun_normal()
+
+    class Flat(nn.Module):
+        @nn.compact
+        def __call__(self, x):
+            x = jnp.tanh(dense(5, init, x))
+            return dense(3, init, x)
+
+    class Plain(nn.Module):
+        @nn.compact
+        def __call__(self, x):
+            x = jnp.tanh(nn.Dense(5, kernel_init=init)(x))
+            return nn.Dense(3, kernel_init=init)(x)
+
+    x = jax.random.normal(jax.random.key(0), (7, 4, 6))
+    params = Plain().init(jax.random.key(1), x)
+    flat = Flat().init(jax.random.key(1), x)
+    assert jax.tree.structure(flat) == jax.tree.structure(params)
+    assert jax.tree.map(jnp.shape, flat) == jax.tree.map(jnp.shape, params)
+    np.testing.assert_allclose(Flat().apply(params, x), Plain().apply(params, x), rtol=1e-6,
+                               atol=1e-6)
+    loss = lambda m: lambda p: jnp.sum(jnp.sin(m.apply(p, x)))  # noqa: E731
+    for g, w in zip(jax.tree.leaves(jax.grad(loss(Flat()))(params)),
+                    jax.tree.leaves(jax.grad(loss(Plain()))(params))):
+        np.testing.assert_allclose(g, w, rtol=1e-5, atol=1e-5)
+
+
 @pytest.mark.parametrize("cell", ["lstm", "gru"])
 def test_recurrent_backward_pass_equals_autodiff(cell):
     """The hand-written backward pass of the sequence loop gives autodiff's gradients, for
