@@ -68,6 +68,37 @@ class AutoResetWrapper(Wrapper):
         env steps on in its final state and its statistics keep counting (for callers that
         run each env's episode once and read its statistics where it first ended, as
         evaluation does: no scenario is drawn or observed after the first)."""
+        obs, stepped, rew, done, info, k_reset = self._advance(key, state, action, params)
+        if not reset:
+            info["global_state"] = info["final_global_state"]
+            return obs, stepped, rew, done, info
+        new = self._restart(k_reset, stepped, info["episode_done"], params)
+        return self._observed(new, rew, done, info, params)
+
+    def step_envs(self, keys: jax.Array, state: AutoResetState, action: jax.Array, params: Any,
+                  reset: bool = True
+                  ) -> tuple[jax.Array, AutoResetState, jax.Array, jax.Array, dict[str, Any]]:
+        """`step` of E envs at once: keys (E,), state and action with a leading axis E.
+
+        The same steps as `step` of each env, with the same keys, so the same scenarios; but
+        the fresh scenarios are drawn only on steps where some env's episode ended (a
+        batch-level lax.cond, which vmap of `step` would turn into a select computing both):
+        at 16 envs drawing them on every step was half the cost of an env step."""
+        if not reset:
+            return jax.vmap(functools.partial(self.step, reset=False), (0, 0, 0, None))(
+                keys, state, action, params)
+        obs, stepped, rew, done, info, k_reset = jax.vmap(self._advance, (0, 0, 0, None))(
+            keys, state, action, params)
+        ended = info["episode_done"]
+        new = jax.lax.cond(
+            jnp.any(ended),
+            lambda s: jax.vmap(self._restart, (0, 0, 0, None))(k_reset, s, ended, params),
+            lambda s: s, stepped)
+        return jax.vmap(self._observed, (0, 0, 0, 0, None))(new, rew, done, info, params)
+
+    def _advance(self, key: jax.Array, state: AutoResetState, action: jax.Array, params: Any):
+        """The env's step and the episode's statistics, without a reset; and the key of the
+        scenario that follows where the episode ended."""
         k_step, k_reset = jax.random.split(key)
         obs, env_state, rew, done, info = self.env.step(k_step, state.env_state, action, params)
         s = state.stats
@@ -91,28 +122,22 @@ class AutoResetWrapper(Wrapper):
             "success": jnp.all(info["arrived"]),
             **stats.metrics,
         }
-        if not reset:
-            info["global_state"] = info["final_global_state"]
-            return obs, AutoResetState(env_state=env_state, stats=stats), rew, done, info
-        # A fresh scenario is drawn on every step and kept only where an episode ended (vmap
-        # turns any branch into a select). Drawing it only on steps where some episode ended,
-        # with a batch-level lax.cond, compiled the training chunk about 20% slower and was not
-        # measurably faster on CPU at 16 envs. Observing the selected state once, instead of both
-        # states, leaves the finished episode's observation to `final_obs`, which XLA drops
-        # when the caller does not use it.
-        _, reset_state = self.env.reset(k_reset, params)
+        return obs, AutoResetState(env_state=env_state, stats=stats), rew, done, info, k_reset
+
+    def _restart(self, key: jax.Array, state: AutoResetState, episode_done: jax.Array,
+                 params: Any) -> AutoResetState:
+        """A fresh scenario from key where episode_done, else state unchanged."""
+        _, reset_state = self.env.reset(key, params)
         pick = lambda new, old: jax.lax.select(  # noqa: E731
             jnp.broadcast_to(episode_done, old.shape), new, old)
-        env_state = jax.tree.map(pick, reset_state, env_state)
-        stats = jax.tree.map(pick, EpisodeStats.zero(self.env), stats)
-        obs = self.env.observe(env_state, params)
-        # Same subexpression as obs for UAVEnv: XLA computes the observation once.
-        info["global_state"] = self.env.global_state(env_state, params)
-        return obs, AutoResetState(env_state=env_state, stats=stats), rew, done, info
+        return AutoResetState(env_state=jax.tree.map(pick, reset_state, state.env_state),
+                              stats=jax.tree.map(pick, EpisodeStats.zero(self.env), state.stats))
 
-    def step_envs(self, keys: jax.Array, state: AutoResetState, action: jax.Array, params: Any,
-                  reset: bool = True
-                  ) -> tuple[jax.Array, AutoResetState, jax.Array, jax.Array, dict[str, Any]]:
-        """`step` of E envs at once: keys (E,), state and action with a leading axis E."""
-        return jax.vmap(functools.partial(self.step, reset=reset), (0, 0, 0, None))(
-            keys, state, action, params)
+    def _observed(self, state: AutoResetState, rew, done, info, params: Any):
+        """The step's outputs with the observation of state (observed once: the finished
+        episode's observation is `final_obs`, which XLA drops when the caller does not use
+        it)."""
+        obs = self.env.observe(state.env_state, params)
+        # Same subexpression as obs for UAVEnv: XLA computes the observation once.
+        info["global_state"] = self.env.global_state(state.env_state, params)
+        return obs, state, rew, done, info

@@ -119,3 +119,38 @@ def test_wrapper_matches_raw_env_and_restarts_stats(J, params):
                                        atol=1e-6)
             assert winfo["episode"]["length"] == len(after) == int(ws.env_state.t)
     assert ended_at is not None and ended_at < 30
+
+
+def test_step_envs_is_each_envs_own_step(J, params):
+    """step_envs draws fresh scenarios only on steps where some env ended (a batch-level
+    branch): over steps where none, one and several of 8 envs end, its outputs are each env's
+    own `step` with the same keys: the same scenarios exactly, flags and counts exactly, and
+    floats to float32 rounding (two programs compiled apart; XLA may fuse a multiply-add into
+    one FMA in one only)."""
+    p = params.replace(max_steps=6)
+    e = 8
+    keys = jax.random.split(jax.random.PRNGKey(11), e)
+    _, ws = jax.vmap(J.wrapper.reset, (0, None))(keys, p)
+    # Envs end at different steps: their step counters start apart.
+    ws = ws.replace(env_state=ws.env_state.replace(
+        t=jnp.asarray([0, 0, 0, 0, 1, 2, 2, 4], jnp.int32)))
+    batch = jax.jit(lambda k, s, a: J.wrapper.step_envs(k, s, a, p))
+    single = jax.jit(jax.vmap(lambda k, s, a: J.wrapper.step(k, s, a, p)))
+    rng = np.random.default_rng(4)
+    ended = []
+    for t in range(9):
+        a = jnp.asarray(rng.uniform(-0.5, 0.5, (e, N, 3)).astype(np.float32))
+        k = jax.random.split(jax.random.PRNGKey(50 + t), e)
+        got, want = batch(k, ws, a), single(k, ws, a)
+        for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+            g, w = np.asarray(g), np.asarray(w)
+            if np.issubdtype(g.dtype, np.floating):
+                np.testing.assert_allclose(g, w, rtol=1e-5, atol=1e-5)
+            else:
+                np.testing.assert_array_equal(g, w)
+        for field in ("target", "start", "obstacles"):  # the scenarios drawn
+            np.testing.assert_array_equal(np.asarray(getattr(got[1].env_state, field)),
+                                          np.asarray(getattr(want[1].env_state, field)))
+        ended.append(int(np.asarray(got[4]["episode_done"]).sum()))
+        ws = got[1]
+    assert 0 in ended and 1 in ended and max(ended) >= 2, ended
