@@ -363,8 +363,8 @@ class TradeOffProgressInTime(TradeOff):
     (env.progress_in_time): the objectives the trade-off experiment's findings point to.
     With progress in r_safety every safety weight pulls the UAVs home, so no safe fixed policy
     surveys; with it in r_time "safe and coverage first" can be asked for. The discounted
-    variants are left out (γ = 0.999 changed nothing there), and the methods are the two that
-    differ (uniform ω, ω as relative importance)."""
+    variants are left out (γ = 0.999 changed nothing there); the methods are the two that
+    differ there (uniform ω, ω as relative importance) and three trained 4x as long."""
 
     name = "trade-off-progress-in-time"
     about = "the trade-off experiment with progress toward the target counted in r_time"
@@ -375,15 +375,16 @@ class TradeOffProgressInTime(TradeOff):
     # at safety only, the fastest line at time first), which uniform ω seldom draws: the
     # fourth draws ω near the corners (Dirichlet 0.3), and the fifth also trains through
     # the filter, as the fixed policies without safety weight that reach those ends were.
-    methods = {**{m: METHODS[m] for m in QUICK_METHODS},
-               "ω as relative importance, 4x steps": [*METHODS["ω as relative importance"],
-                                                        "total_timesteps=4000000"],
+    # (Listed, and trained seed by seed, from the one that followed ω furthest.)
+    methods = {"ω near the corners as relative importance, 4x steps, filter in training": [
+                   *METHODS["ω near the corners"], "objective_scale=batch",
+                   "total_timesteps=4000000", "shield=train"],
                "ω near the corners as relative importance, 4x steps": [
                    *METHODS["ω near the corners"], "objective_scale=batch",
                    "total_timesteps=4000000"],
-               "ω near the corners as relative importance, 4x steps, filter in training": [
-                   *METHODS["ω near the corners"], "objective_scale=batch",
-                   "total_timesteps=4000000", "shield=train"]}
+               "ω as relative importance, 4x steps": [*METHODS["ω as relative importance"],
+                                                        "total_timesteps=4000000"],
+               **{m: METHODS[m] for m in QUICK_METHODS}}
     quick_methods = QUICK_METHODS[1:]  # --quick: the code paths are the trade-off's own
     check = CHECK[:1]
     objectives = ["env.progress_in_time=true"]
