@@ -167,20 +167,30 @@ class TradeOff(Experiment):
                 if seeds:
                     out["at"].setdefault(label(w), {})[how] = _behaviour(
                         [pts[i] for pts in seeds])
-        # Goal 1: ω-weighted return against the fixed policy of that ω, paired by seed.
-        versus = {}
-        for (w, variant), cells in fixed.items():
-            # Against the policies trained at the same discount as this method.
-            if w not in EVAL or variant.startswith("γ") != (f"γ = {DISCOUNT}" in method):
-                continue
-            i = EVAL.index(w)
-            pairs = [(pts[i]["return"]["mean"], records[c.name]["result"]["eval"]["return"]
-                      ["mean"]) for pts, c in zip(per_seed[False], cells)
-                     if pts is not None and c.name in records]
-            if len(pairs) >= 2:
-                d = paired(*zip(*pairs))
-                versus[label(w)] = {**d, "holds": d["ci95"][1] >= 0, "seeds": len(pairs)}
-        out["return_minus_fixed"] = versus
+        # Goal 1: ω-weighted return against the fixed policy of that ω, paired by seed, both
+        # flown bare and both flown through the filter.
+        def fixed_return(cell, shielded):
+            name = self.filtered(ctx, cell).name if shielded else cell.name
+            if name not in records:
+                return None
+            result = records[name]["result"]
+            return (result if shielded else result["eval"])["return"]["mean"]
+
+        for shielded, key in ((False, "return_minus_fixed"),
+                              (True, "return_minus_fixed_filtered")):
+            versus = {}
+            for (w, variant), cells in fixed.items():
+                # Against the policies trained at the same discount as this method.
+                if w not in EVAL or variant.startswith("γ") != (f"γ = {DISCOUNT}" in method):
+                    continue
+                i = EVAL.index(w)
+                pairs = [(pts[i]["return"]["mean"], theirs)
+                         for pts, c in zip(per_seed[shielded], cells)
+                         if pts is not None and (theirs := fixed_return(c, shielded)) is not None]
+                if len(pairs) >= 2:
+                    d = paired(*zip(*pairs))
+                    versus[label(w)] = {**d, "holds": d["ci95"][1] >= 0, "seeds": len(pairs)}
+            out[key] = versus
         if fronts[True]:
             cov = [np.mean([pts[i]["coverage"]["mean"] for pts in fronts[True]])
                    for i in range(len(EVAL))]
@@ -226,18 +236,21 @@ class TradeOff(Experiment):
 
     def _methods_md(self, per_method) -> str:
         md = ["Weight-conditioned methods at the env steps of one fixed policy\n",
-              "| method | seeds | return ≥ fixed at (ω of the fixed set) | coverage span "
+              "| method | seeds | return ≥ fixed at (ω of the fixed set): bare, through the "
+              "filter | coverage span "
               "through the filter | of the safe range | time to target at time first s | "
               "worst crash rate through the filter |", "|---|---|---|---|---|---|---|"]
         for m, r in per_method.items():
             if not r.get("seeds"):
                 md.append(f"| {m} | 0 | - | - | - | - | - |")
                 continue
-            held = sum(v["holds"] for v in r["return_minus_fixed"].values())
+            held = ", ".join(
+                f"{sum(v['holds'] for v in r.get(k, {}).values())} of {len(r.get(k, {}))}"
+                for k in ("return_minus_fixed", "return_minus_fixed_filtered"))
             g = r.get("goals", {})
             span = r.get("coverage_span_filtered")
             worst = r.get("worst_crash_filtered")
-            md.append(f"| {m} | {r['seeds']} | {held} of {len(r['return_minus_fixed'])} | "
+            md.append(f"| {m} | {r['seeds']} | {held} | "
                       + (f"{span[0]:.1%} to {span[1]:.1%}" if span else "-") + " | "
                       + (f"{g['coverage_share']:.0%}" if g.get("coverage_share") is not None
                          else "-") + " | "
@@ -245,12 +258,16 @@ class TradeOff(Experiment):
                          if r.get("time_first_time_to_target_filtered") else "-") + " | "
                       + (f"{rp.fmt(worst, '.2%')} at {worst['at']}" if worst else "-") + " |")
         for m, r in per_method.items():
-            if r.get("return_minus_fixed"):
-                md += ["", f"{m}: ω-weighted return minus the fixed policy's, paired by seed "
-                           "(bare)\n", "| ω | difference | holds (interval not below 0) |",
-                       "|---|---|---|"]
-                md += [f"| {w} | {rp.fmt(d, '+.3f')} | {'yes' if d['holds'] else 'no'} |"
-                       for w, d in r["return_minus_fixed"].items()]
+            bare, filt = r.get("return_minus_fixed"), r.get("return_minus_fixed_filtered") or {}
+            if bare:
+                md += ["", f"{m}: ω-weighted return minus the fixed policy's, paired by seed, "
+                           "both flown bare and both through the filter\n",
+                       "| ω | bare | holds (interval not below 0) | through the filter | holds |",
+                       "|---|---|---|---|---|"]
+                md += [f"| {w} | {rp.fmt(d, '+.3f')} | {'yes' if d['holds'] else 'no'} | "
+                       + (f"{rp.fmt(filt[w], '+.3f')} | {'yes' if filt[w]['holds'] else 'no'}"
+                          if w in filt else "- | -") + " |"
+                       for w, d in bare.items()]
         return "\n".join(md)
 
     # ------------------------------------------------------------------------------ figures
@@ -330,8 +347,11 @@ def _safe_reach(rows: dict) -> dict:
 
 def _goals(result: dict, safe: dict) -> dict:
     """The issue's goals for one method, from its filtered flights and the safe fixed reach."""
-    versus = result["return_minus_fixed"].values()
-    goals = {"return_at_least_fixed": all(v["holds"] for v in versus) if versus else None}
+    goals = {}
+    for key, goal in (("return_minus_fixed", "return_at_least_fixed"),
+                      ("return_minus_fixed_filtered", "return_at_least_fixed_filtered")):
+        versus = result[key].values()
+        goals[goal] = all(v["holds"] for v in versus) if versus else None
     span = result["coverage_span_filtered"]
     if safe["coverage"] and safe["coverage"][1] > safe["coverage"][0]:
         share = (span[1] - span[0]) / (safe["coverage"][1] - safe["coverage"][0])

@@ -109,8 +109,12 @@ def test_quick_tables_hold_every_promised_row(quick):
     for method in trade["methods"]:
         r = trade["methods"][method]  # every ω of the grid and the three contrasts
         assert r["seeds"] == 2 and len(r["at"]) == 18 and "(0.80, 0.10, 0.10)" in r["at"]
-        assert set(r["return_minus_fixed"]) == {"(0.00, 0.50, 0.50)", "(0.00, 0.00, 1.00)"}
-        assert {"return_at_least_fixed", "filtered_crashes"} <= set(r["goals"])
+        # Paired by seed against each fixed ω, both flown bare and both through the filter.
+        for paired_by in ("return_minus_fixed", "return_minus_fixed_filtered"):
+            assert set(r[paired_by]) == {"(0.00, 0.50, 0.50)", "(0.00, 0.00, 1.00)"}
+            assert all(d["seeds"] == 2 for d in r[paired_by].values())
+        assert {"return_at_least_fixed", "return_at_least_fixed_filtered",
+                "filtered_crashes"} <= set(r["goals"])
     assert set(trade["check_2x"]) == {"(0.00, 0.50, 0.50)"}
     # The same front under progress in r_time: every one of its policies trained so.
     variant = json.loads((quick / "trade-off-progress-in-time" / "results.json").read_text())
