@@ -14,8 +14,10 @@ names it is loaded).
 
 from __future__ import annotations
 
+import functools
 import importlib
 import inspect
+import json
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping
 
@@ -129,10 +131,29 @@ def make(env_id: str = "UAV-v0", **kwargs) -> tuple[Any, Any]:
 
 def make_from(env_section) -> tuple[Any, Any]:
     """(env, params) of a config's env section (`jaxuav.config.EnvConfig`: id, kwargs,
-    params overrides)."""
-    env, params = spec(env_section.id).make_env(**env_section.kwargs)
-    if env_section.params:
-        params = params.replace(**as_param_values(params, env_section.params))
+    params overrides).
+
+    Made once per process for equal sections: configs are built and checked by the hundred
+    (an experiment rebuilds its cell list after every cell) and an env's params cost
+    milliseconds of eager array work each time. Envs and params are immutable values and an
+    id is never registered twice, so the same section always gives equal ones."""
+    try:
+        key = (json.dumps(env_section.kwargs, sort_keys=True),
+               json.dumps(env_section.params, sort_keys=True))
+    except TypeError:  # a value JSON cannot say (a section not from a config): made anew
+        return _make_from(env_section.id, env_section.kwargs, env_section.params)
+    return _made(env_section.id, *key)
+
+
+@functools.lru_cache(maxsize=256)
+def _made(env_id: str, kwargs: str, params: str) -> tuple[Any, Any]:
+    return _make_from(env_id, json.loads(kwargs), json.loads(params))
+
+
+def _make_from(env_id: str, kwargs: dict, overrides: dict) -> tuple[Any, Any]:
+    env, params = spec(env_id).make_env(**kwargs)
+    if overrides:
+        params = params.replace(**as_param_values(params, overrides))
     return env, params
 
 

@@ -33,12 +33,16 @@ def jsonable(value: Any) -> Any:
     return list(value) if isinstance(value, tuple) else value
 
 
+def _id_defaults(env_id: str) -> tuple[dict[str, Any], dict[str, Any]]:
+    """({constructor keyword: default}, {params field: default}) of a registered id."""
+    _, params = registry.make_from(EnvConfig(id=env_id))
+    return registry.spec(env_id).constructor_defaults(), param_defaults(params)
+
+
 def env_keys(env_id: str) -> list[str]:
     """Every `env.*` key the env of `env_id` accepts (for suggestions and --help-config)."""
-    spec = registry.spec(env_id)
-    _, params = spec.make_env()
-    return ["env.id", *(f"env.{k}" for k in spec.constructor_defaults()),
-            *(f"env.{k}" for k in param_defaults(params))]
+    ctor, fields = _id_defaults(env_id)
+    return ["env.id", *(f"env.{k}" for k in ctor), *(f"env.{k}" for k in fields)]
 
 
 def resolve(values: dict[str, Any], problems: list[str]) -> EnvConfig:
@@ -49,13 +53,11 @@ def resolve(values: dict[str, Any], problems: list[str]) -> EnvConfig:
         problems.append(f"env.id: {env_id!r} is not a registered env; choose one of "
                         f"{', '.join(registry.ids())}")
         return EnvConfig()
-    spec = registry.spec(env_id)
     try:
-        _, id_params = spec.make_env()
+        ctor, fields = _id_defaults(env_id)
     except ImportError as err:
         problems.append(f"env.id: {env_id}: {err}")
         return EnvConfig(id=env_id)
-    ctor, fields = spec.constructor_defaults(), param_defaults(id_params)
     saved = values.pop("env.params", {})
     if not isinstance(saved, dict):
         problems.append(f"env.params: expected a table of params, got {saved!r}")

@@ -5,6 +5,7 @@ returned."""
 from __future__ import annotations
 
 import difflib
+import functools
 import json
 import tomllib
 import typing
@@ -22,6 +23,7 @@ def shipped_configs() -> list[str]:
     return sorted(p.stem for p in SHIPPED.glob("*.toml"))
 
 
+@functools.cache  # get_type_hints evaluates every annotation anew: 10 ms a call
 def _hints() -> dict[str, Any]:
     return {k: typing.get_type_hints(cls)[k] for cls in SECTIONS.values()
             for k in typing.get_type_hints(cls)}

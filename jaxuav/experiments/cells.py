@@ -130,7 +130,10 @@ def num_agents(config: jconfig.Config) -> int:
 
 
 # The grid's compiled programs: the seeds of a cell family share them (see CompileCache).
-COMPILED = CompileCache()
+# An experiment trains seed 0 of all its configs before seed 1 (rnn-placement: 13 configs,
+# two programs each), so the cache holds every program of the grid, not the last few:
+# evicted, a seed's program is traced and lowered again (seconds each).
+COMPILED = CompileCache(size=64)
 
 
 def fly_cell(trained: Cell, scene: str, shielded: bool, episodes: int,

@@ -206,7 +206,7 @@ def test_the_description_names_every_input_and_the_observation_layout(tmp_path):
     assert meta["run"]["env"] == "UAV-v0" and meta["hidden"]["cell"] == "lstm"
 
 
-def test_bad_exports_are_refused_and_write_nothing(tmp_path, capsys):
+def test_bad_exports_are_refused_and_write_nothing(tmp_path, capsys, monkeypatch):
     out = tmp_path / "x.onnx"
     assert main([str(RUNS["lstm"]), "--format", "tflite", "--out", str(out)]) == 2
     assert "--format: unknown 'tflite'; allowed: onnx, jax" in capsys.readouterr().err
@@ -216,16 +216,18 @@ def test_bad_exports_are_refused_and_write_nothing(tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     with pytest.raises(PolicyLoadError):
         export(tmp_path / "empty", "jax", out)
-    if not HAS_ONNX:
-        with pytest.raises(ConfigError, match=r"pip install 'jaxuav\[deploy\]'"):
-            export(str(RUNS["lstm"]), "onnx", out)
+    for module in ("jax2onnx", "onnxruntime"):  # as if the deploy extra were not installed
+        monkeypatch.setitem(sys.modules, module, None)
+    with pytest.raises(ConfigError, match=r"pip install 'jaxuav\[deploy\]'"):
+        export(str(RUNS["lstm"]), "onnx", out)
     assert not any(tmp_path.glob("x.onnx*"))
 
 
-@pytest.mark.skipif(all(importlib.util.find_spec(m) for m in ("pymap3d", "pymavlink")),
-                    reason="the mission extra is installed")
-def test_missions_without_their_extra_say_how_to_install_it(tmp_path, capsys):
+def test_missions_without_their_extra_say_how_to_install_it(tmp_path, capsys, monkeypatch):
     from jaxuav.mission import main as mission
+
+    for module in ("pymap3d", "pymavlink"):  # as if the mission extra were not installed
+        monkeypatch.setitem(sys.modules, module, None)
 
     assert mission([str(RUNS["lstm"]), "--origin", "47.4,8.5,488", "--out",
                     str(tmp_path / "m")]) == 2
