@@ -74,8 +74,9 @@ def run(config: Config, run_dir: str | Path, resume: bool = False, progress: boo
     """Train `config` in `run_dir` to completion (or until interrupted, or until
     `max_updates` more updates are done, e.g. to fit a time slot: then it saves and exits 0).
     learning_curve=False leaves out learning_curve.png (a grid of many runs draws its own).
-    cache: compiled programs shared with other runs (an experiment grid passes one); default:
-    this run's own.
+    cache: compiled programs shared with other runs (an experiment grid passes one of its
+    own); default: the process's (a run resumed, or trained again with only its seed
+    changed, in the same process reuses the programs instead of tracing them again).
 
     Returns 0 when done or stopped as asked, 3 when training went non-finite, 4 when a
     checkpoint or metrics write failed, 130 when interrupted; raises ConfigError or
@@ -101,12 +102,16 @@ def run(config: Config, run_dir: str | Path, resume: bool = False, progress: boo
     return code
 
 
+# The programs of the runs in this process that were given no cache of their own.
+PROCESS_PROGRAMS = CompileCache(size=32)
+
+
 class TrainingRun:
     """One run directory being trained: its config, checkpoints, metrics log and state."""
 
     def __init__(self, config: Config, run_dir: Path, cache: CompileCache | None = None):
         self.config, self.run_dir = config, run_dir
-        self.cache = CompileCache() if cache is None else cache
+        self.cache = PROCESS_PROGRAMS if cache is None else cache
         # Built from the config without its seed: nothing compiled can read the seed, so the
         # cache may share programs between the seeds of a grid.
         self.algorithm = make_algorithm(traced_config(config))
