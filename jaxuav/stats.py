@@ -19,6 +19,7 @@ A "level" verdict needs a paired interval that contains zero (`verdict`).
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import numpy as np
@@ -47,9 +48,16 @@ def rate(events: int, trials: int) -> dict:
     if trials < 1 or not 0 <= events <= trials:
         raise ValueError(f"rate needs 0 <= events <= trials and trials >= 1, got {events} of "
                          f"{trials}")
-    ci = stats.binomtest(events, trials).proportion_ci(LEVEL, method="exact")
-    return {"mean": events / trials, "ci95": [float(ci.low), float(ci.high)],
+    return {"mean": events / trials, "ci95": list(_exact_interval(events, trials)),
             "events": events, "trials": trials}
+
+
+@functools.lru_cache(maxsize=65536)
+def _exact_interval(events: int, trials: int) -> tuple[float, float]:
+    """The Clopper-Pearson interval, once per (events, trials): a report asks for the same
+    counts many times over, and each is two root searches."""
+    ci = stats.binomtest(events, trials).proportion_ci(LEVEL, method="exact")
+    return float(ci.low), float(ci.high)
 
 
 class Counts(NamedTuple):

@@ -12,6 +12,23 @@ from flax import struct
 from jaxuav.env.wrapper import Wrapper
 
 
+@functools.partial(jax.jit, static_argnums=(0, 1))
+def _env_call(env, method: str, *args):
+    """env.method(*args) as a nested program, traced once per process for each equal env and
+    argument shapes: every training and evaluation program of an env (other networks, other
+    parameter values) reuses the trace instead of tracing the env's Python again. XLA inlines
+    the call, so the compiled program is the one traced inline."""
+    return getattr(env, method)(*args)
+
+
+def _hashable(env) -> bool:
+    try:
+        hash(env)
+    except TypeError:
+        return False
+    return True
+
+
 @struct.dataclass
 class EpisodeStats:
     """Running totals of the current episode."""
@@ -51,12 +68,22 @@ class AutoResetWrapper(Wrapper):
     plus everything the wrapped env puts in info.
     """
 
+    @functools.cached_property
+    def _shares_traces(self) -> bool:
+        return _hashable(self.env)
+
+    def _env(self, method: str, *args):
+        """self.env.method(*args), through `_env_call` where the env is hashable (a value)."""
+        if self._shares_traces:
+            return _env_call(self.env, method, *args)
+        return getattr(self.env, method)(*args)
+
     def reset(self, key: jax.Array, params: Any) -> tuple[jax.Array, AutoResetState]:
-        obs, state = self.env.reset(key, params)
+        obs, state = self._env("reset", key, params)
         return obs, AutoResetState(env_state=state, stats=EpisodeStats.zero(self.env))
 
     def global_state(self, state: AutoResetState, params: Any) -> jax.Array:
-        return self.env.global_state(state.env_state, params)
+        return self._env("global_state", state.env_state, params)
 
     def active(self, state: AutoResetState) -> jax.Array:
         return self.env.active(state.env_state)
@@ -100,7 +127,8 @@ class AutoResetWrapper(Wrapper):
         """The env's step and the episode's statistics, without a reset; and the key of the
         scenario that follows where the episode ended."""
         k_step, k_reset = jax.random.split(key)
-        obs, env_state, rew, done, info = self.env.step(k_step, state.env_state, action, params)
+        obs, env_state, rew, done, info = self._env("step", k_step, state.env_state, action,
+                                                       params)
         s = state.stats
         stats = EpisodeStats(
             returns=s.returns + rew[0],
@@ -111,7 +139,7 @@ class AutoResetWrapper(Wrapper):
         )
         episode_done = info["terminated"] | info["truncated"]
         info["final_obs"] = obs
-        info["final_global_state"] = self.env.global_state(env_state, params)
+        info["final_global_state"] = self._env("global_state", env_state, params)
         info["episode_done"] = episode_done
         info["episode"] = {
             "return": stats.returns,
@@ -127,7 +155,7 @@ class AutoResetWrapper(Wrapper):
     def _restart(self, key: jax.Array, state: AutoResetState, episode_done: jax.Array,
                  params: Any) -> AutoResetState:
         """A fresh scenario from key where episode_done, else state unchanged."""
-        _, reset_state = self.env.reset(key, params)
+        _, reset_state = self._env("reset", key, params)
         pick = lambda new, old: jax.lax.select(  # noqa: E731
             jnp.broadcast_to(episode_done, old.shape), new, old)
         return AutoResetState(env_state=jax.tree.map(pick, reset_state, state.env_state),
@@ -137,7 +165,7 @@ class AutoResetWrapper(Wrapper):
         """The step's outputs with the observation of state (observed once: the finished
         episode's observation is `final_obs`, which XLA drops when the caller does not use
         it)."""
-        obs = self.env.observe(state.env_state, params)
+        obs = self._env("observe", state.env_state, params)
         # Same subexpression as obs for UAVEnv: XLA computes the observation once.
-        info["global_state"] = self.env.global_state(state.env_state, params)
+        info["global_state"] = self._env("global_state", state.env_state, params)
         return obs, state, rew, done, info

@@ -13,7 +13,7 @@ on scenarios of the selection key, disjoint from the reported ones; its cells ap
 every LSTM cell of that scene is flown there); the moving ones a frame-stacking baseline
 instead (no RNN, the last 4 observations), and the dynamic scene a safety check: its best
 placement through the filter, with the planners, on the reported scenarios.
-One check: none and both under reduced sensing, seed 0, twice the steps.
+One check: none and both under reduced sensing (--quick: default), seed 0, twice the steps.
 """
 from __future__ import annotations
 
@@ -32,9 +32,12 @@ SENSING = {"default": [], **{s: scene_overrides(SCENES[s]) for s in list(SCENES)
 # The scenes of the moving world: they add the frame-stacking baseline (no RNN, the last
 # FRAMES observations) and leave out the GRU cells.
 MOVING = ("dynamic", "faulty")
-# --quick leaves out the faulty scene: the dynamic one runs every code path of the moving world
-# (frame stacking, the safety section), and each scene costs the quick run 5 more programs.
-QUICK_LEAVES_OUT = ("faulty",)
+# --quick leaves out the reduced and the faulty scenes: the default one runs every code path of
+# the static world (the GRU placement chosen, the check), the dynamic one every code path of the
+# moving world (frame stacking, the safety section), and each scene costs the quick run 5 more
+# programs.
+QUICK_LEAVES_OUT = ("reduced", "faulty")
+CHECK_SCENE = "reduced"  # the check's scene (--quick: default)
 FRAMES = 4
 STACK = f"frames-{FRAMES}"
 MIN_SEEDS = 5
@@ -98,8 +101,11 @@ class RNNPlacement(Experiment):
                                               for s in range(ctx.num_seeds(MIN_SEEDS))]
         return out
 
+    def check_scene(self, ctx) -> str:
+        return CHECK_SCENE if CHECK_SCENE in self.sensings(ctx) else "default"
+
     def check_cells(self, ctx) -> dict[str, object]:
-        return {p: ctx.train([*SENSING["reduced"], f"rnn={p}", "cell=lstm",
+        return {p: ctx.train([*SENSING[self.check_scene(ctx)], f"rnn={p}", "cell=lstm",
                               f"total_timesteps={2 * ctx.steps}"], 0) for p in ("none", "both")}
 
     def cells(self, ctx, records):
@@ -186,11 +192,12 @@ class RNNPlacement(Experiment):
             data["best_lstm_placement"][sensing] = best
         checks = self.check_cells(ctx)
         one_x = self.lstm_groups(ctx)
-        md += [f"Check, reduced sensing, seed 0: {ctx.steps:,} against {2 * ctx.steps:,} env "
+        scene = self.check_scene(ctx)
+        md += [f"Check, {scene} sensing, seed 0: {ctx.steps:,} against {2 * ctx.steps:,} env "
                "steps (return, at target)\n", "| rnn | 1x | 2x |", "|---|---|---|"]
         data["check"] = {}
         for p, cell in checks.items():
-            first = one_x[("reduced", p)][0]
+            first = one_x[(scene, p)][0]
             pair = [records[c.name]["result"]["eval"] if c.name in records else None
                     for c in (first, cell)]
             data["check"][p] = pair

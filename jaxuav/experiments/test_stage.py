@@ -24,6 +24,10 @@ from jaxuav.experiments.rnn import RNNPlacement
 from jaxuav.stats import compare_rates, holm, verdict
 
 SCENES = ("UAV-v0", "UAV-dense-v0", "UAV-windy-v0", "UAV-8-v0")
+# --quick leaves out the dense scene: its code paths are the training scene's, but its obstacle
+# count is a shape of its own, so every policy and planner would compile for it (a quarter of
+# the quick test stage). The windy scene differs in parameter values only and costs nothing.
+QUICK_LEAVES_OUT = ("UAV-dense-v0",)
 # Episodes flown per cell, in multiples of the experiments' common number (1,000): each policy
 # seed twice that, so that a policy's 5 seeds fly 40,000 UAV flights per scene at 4 UAVs; the
 # reference controller (bare and filtered) and random actions ten times it (40,000 flights);
@@ -38,6 +42,10 @@ BASELINE_LABELS = {("reference", False): "reference controller",
 class TestStage(Experiment):
     name = "test-stage"
     about = "paper Fig. 8: frozen policies, reference, PSO and random on held-out scenes"
+
+    @staticmethod
+    def scenes(ctx: Context) -> tuple[str, ...]:
+        return tuple(s for s in SCENES if not (ctx.quick and s in QUICK_LEAVES_OUT))
 
     def policy_groups(self, ctx: Context, records: dict) -> dict[str, list]:
         """{label: training cells}, from the other experiments (shared cells)."""
@@ -61,7 +69,7 @@ class TestStage(Experiment):
         out = {}
         for label, cells in self.policy_groups(ctx, records).items():
             for shielded in ((False, True) if label.startswith("MAPPO") else (False,)):
-                for scene in SCENES:
+                for scene in self.scenes(ctx):
                     out[(label, scene, shielded)] = [
                         fly_cell(c, scene, shielded, POLICY_EPISODES * ctx.episodes,
                                  ctx.episodes) for c in cells]
@@ -73,7 +81,7 @@ class TestStage(Experiment):
                     ctx.pso_config(num_agents(jconfig.override(ctx.base(),
                                                                scene_overrides(scene)))),
                     ctx.episodes)
-                for (kind, shielded) in BASELINE_LABELS for scene in SCENES}
+                for (kind, shielded) in BASELINE_LABELS for scene in self.scenes(ctx)}
 
     def cells(self, ctx, records):
         training = [c for cells in self.policy_groups(ctx, records).values() for c in cells]
@@ -90,7 +98,7 @@ class TestStage(Experiment):
         md, data = [], {"scenes": {}, "differences": {}}
         crashes = {}
         bars = {}
-        for scene in SCENES:
+        for scene in self.scenes(ctx):
             n = num_agents(jconfig.override(ctx.base(), scene_overrides(scene)))
             rows, seeds, per_seed = {}, {}, {}
             for (label, sc, shielded), cells in fly.items():
@@ -147,8 +155,10 @@ class TestStage(Experiment):
         gone = missing(records, every)
         if gone:
             md += [f"Missing cells ({len(gone)}): {', '.join(gone)}"]
-        data.update(missing=gone, figures=["test-stage.png"], pso={n: asdict(ctx.pso_config(n)) for n in sorted({
-            num_agents(jconfig.override(ctx.base(), scene_overrides(s))) for s in SCENES})})
+        teams = {num_agents(jconfig.override(ctx.base(), scene_overrides(s)))
+                 for s in self.scenes(ctx)}
+        data.update(missing=gone, figures=["test-stage.png"],
+                    pso={n: asdict(ctx.pso_config(n)) for n in sorted(teams)})
         return "\n".join(md), data
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 
@@ -64,7 +65,10 @@ def test_quick_tables_hold_every_promised_row(quick):
     assert [a["num_uavs"] for a in ctde["answers"]] == [2, 4]  # the quick team sizes
     assert set(ctde["check_2x"]) == {"centralised", "local"}
     rnn = json.loads((quick / "rnn-placement" / "results.json").read_text())
-    for sensing in ("default", "reduced"):
+    # --quick: one static scene (default) and one moving (dynamic), reduced and faulty left out.
+    assert set(rnn["tables"]) == {"default", "dynamic"}
+    assert set(rnn["check"]) == {"none", "both"} and all(rnn["check"]["both"])
+    for sensing in ("default",):
         best = rnn["best_lstm_placement"][sensing]
         assert best in ("actor", "critic", "both")
         chosen = rnn["selection"][sensing]  # on the selection key's scenarios, not the reported
@@ -85,6 +89,7 @@ def test_quick_tables_hold_every_promised_row(quick):
         "reference controller + safety filter", "particle swarm (PSO)"}
     assert "faulty" not in rnn["tables"]  # the full size only
     stage = json.loads((quick / "test-stage" / "results.json").read_text())
+    assert set(stage["scenes"]) == {"UAV-v0", "UAV-windy-v0", "UAV-8-v0"}  # --quick: no dense
     for scene, rows in stage["scenes"].items():
         assert {"reference controller", "particle swarm (PSO)", "random"} <= set(rows), scene
         assert not any("best seed" in k for k in rows), scene  # chosen on reporting data
@@ -160,15 +165,20 @@ def _without_timings(results: dict) -> dict:
 
 @pytest.mark.slow
 def test_a_ray_dispatched_grid_gives_the_local_runners_tables(quick, tmp_path, capsys):
-    """One seed of the quick ctde grid as Ray tasks on a local Ray instance (this machine's
-    cores: two workers here), against the local runner's cells of that seed."""
+    """One seed of the quick ctde grid on a local Ray instance (this machine's cores: two
+    workers here): two of its cells (the local critic at 2 and 4 UAVs, a program each) run as
+    Ray tasks, the others copied from the local runner's folder; the tables must be the local
+    runner's."""
     pytest.importorskip("ray")
     on_ray = tmp_path / "ray"
+    for cell in ("base-s0", "env.num_uavs=4-s0", "env.num_uavs=4,total_timesteps=4096-s0",
+                 "critic=local,env.num_uavs=4,total_timesteps=4096-s0"):
+        shutil.copytree(quick / "cells" / cell, on_ray / "cells" / cell)
     done = subprocess.run([sys.executable, "-m", "jaxuav.experiments", "ctde-vs-independent",
                            "--quick", "--seeds", "1", "--out", str(on_ray), "--ray", "local"],
                           capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
-    assert "[6/6]" in done.stdout
+    assert "4/6 cells finished already" in done.stdout and "[6/6]" in done.stdout
     assert main(["ctde-vs-independent", "--quick", "--seeds", "1", "--out", str(quick),
                  "--report", "--report-dir", str(tmp_path / "local")]) == 0
     local = json.loads((tmp_path / "local" / "ctde-vs-independent" / "results.json").read_text())
