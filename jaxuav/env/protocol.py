@@ -4,7 +4,11 @@ Any object with these members trains with `make_train(config, env=..., env_param
 evaluates with `rollout_stats`; registered (`jaxuav.registry`), it trains, evaluates and loads
 through every command. Nothing else of an env is read. Functional, in the gymnax
 style: state and params are explicit pytrees, every method is pure (jit, vmap and scan work),
-and the constructor takes only the integers that fix array shapes.
+and the constructor takes only the integers that fix array shapes. An env is a value: envs
+that compare equal (and hash alike) must behave alike, and an env is never changed after it is
+made, since the auto-reset wrapper traces the methods of equal envs once per process and
+compiled programs are shared between equal envs (an env that is not hashable is traced anew in
+every program).
 
 Shapes: N = num_agents, O = obs_size, A = action_size, C = global_state_size,
 R = len(reward_components).
