@@ -68,16 +68,15 @@ def test_quick_tables_hold_every_promised_row(quick):
     # --quick: one static scene (default) and one moving (dynamic), reduced and faulty left out.
     assert set(rnn["tables"]) == {"default", "dynamic"}
     assert set(rnn["check"]) == {"none", "both"} and all(rnn["check"]["both"])
-    for sensing in ("default",):
-        best = rnn["best_lstm_placement"][sensing]
-        assert best in ("actor", "critic", "both")
-        chosen = rnn["selection"][sensing]  # on the selection key's scenarios, not the reported
-        assert set(chosen) == {"actor", "critic", "both"} and max(chosen, key=chosen.get) == best
-        assert set(rnn["tables"][sensing]) == {"no RNN", "LSTM in actor", "LSTM in critic",
-                                               "LSTM in both", f"GRU in {best}"}
-        speed = rnn["convergence"][sensing]  # how fast each placement learns
-        assert set(speed) == {"none", "actor", "critic", "both", f"gru-{best}"}
-        assert speed["none"]["minus_none"] is None and speed["both"]["minus_none"]["ci95"]
+    best = rnn["best_lstm_placement"]["default"]
+    assert best in ("actor", "critic", "both")
+    chosen = rnn["selection"]["default"]  # on the selection key's scenarios, not the reported
+    assert set(chosen) == {"actor", "critic", "both"} and max(chosen, key=chosen.get) == best
+    assert set(rnn["tables"]["default"]) == {"no RNN", "LSTM in actor", "LSTM in critic",
+                                             "LSTM in both", f"GRU in {best}"}
+    speed = rnn["convergence"]["default"]  # how fast each placement learns
+    assert set(speed) == {"none", "actor", "critic", "both", f"gru-{best}"}
+    assert speed["none"]["minus_none"] is None and speed["both"]["minus_none"]["ci95"]
     # The moving world (--quick: its dynamic scene): no GRU, the frame-stacking baseline, and
     # the best placement through the filter beside the planners.
     best = rnn["best_lstm_placement"]["dynamic"]
