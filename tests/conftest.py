@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -41,7 +42,13 @@ USER_XLA_FLAGS = os.environ["JAXUAV_TEST_CALLER_XLA_FLAGS"]
 # A process started with flags of its own (a worker, a harness, an xla_defaults test) keeps
 # them; every subprocess a test starts inherits them.
 os.environ.setdefault("XLA_FLAGS", TEST_FLAGS)
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", tempfile.mkdtemp(prefix="jaxuav-tests-xla-"))
+# The session's cache: made by the first process (pytest itself, or its controller under
+# xdist), which removes it at the end (`pytest_unconfigure`); its workers and subprocesses
+# inherit it.
+OWN_CACHE = None
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    OWN_CACHE = tempfile.mkdtemp(prefix="jaxuav-tests-xla-")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = OWN_CACHE
 # Programs that compile faster than this are compiled again rather than written and read back:
 # the hundreds of tiny eager ones cost more in file traffic than in compiling.
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.3")
@@ -134,6 +141,11 @@ def cli(capsys):
 LONGEST_FIRST = ("test_experiments.py", "test_resume.py", "test_train.py",
                  "test_crash_consistency.py", "test_weights.py", "test_evaluate.py",
                  "test_env.py", "test_devices.py", "test_learning.py", "test_distributed.py")
+
+
+def pytest_unconfigure(config):
+    if OWN_CACHE is not None:
+        shutil.rmtree(OWN_CACHE, ignore_errors=True)
 
 
 def pytest_collection_modifyitems(config, items):

@@ -3,9 +3,10 @@
 A `Chunk` is num_updates updates of every seed in one compiled call. `CompileCache` keeps
 compiled programs for the runs that own it (a session, or a grid of runs) and hands one back
 for any run whose traced inputs are equal. It is bounded (least recently used first out).
-Its key is everything the programs trace: the config without its seed, and the env. The seed
-cannot leak into a program: the algorithm a program is traced from is built from the config
-with seed 0 (`traced_config`); seeds enter only as raw key data.
+Its key is everything the programs trace: the config without its seed and without what only
+the host reads (`program_key`), and the env. The seed cannot leak into a program: the algorithm
+a program is traced from is built from the config with seed 0 (`traced_config`); seeds enter
+only as raw key data.
 """
 
 from __future__ import annotations
@@ -33,6 +34,22 @@ def traced_config(config: Config) -> Config:
     return config.replace(seed=0)
 
 
+# Keys only the host reads: the run's files and its pace (the updates of a chunk are part of
+# each chunk's own key).
+HOST_ONLY = ("updates_per_chunk", "checkpoint_every", "keep_checkpoints", "tensorboard")
+
+
+def program_key(config: Config) -> dict:
+    """The part of `config` that the programs of a run are traced from: `traced_config` without
+    HOST_ONLY, and without total_timesteps where no learning-rate schedule reads it (so a
+    grid's runs that differ only in their length, such as a check at twice the steps, share
+    their programs)."""
+    key = traced_config(config).to_dict()
+    for name in HOST_ONLY if config.anneal_lr else (*HOST_ONLY, "total_timesteps"):
+        del key[name]
+    return key
+
+
 def seed_mode(config: Config) -> str:
     if config.seed_mode != "auto":
         return config.seed_mode
@@ -53,9 +70,8 @@ class CompileCache:
         return len(self._programs)
 
     def get(self, config: Config, env: Any, what: list, make: Callable[[], Any]) -> Any:
-        """make(), or the program made before for equal (config minus seed, env, what)."""
-        key = json.dumps([traced_config(config).to_dict(), repr(env), hash(env), *what],
-                         sort_keys=True)
+        """make(), or the program made before for equal (program_key(config), env, what)."""
+        key = json.dumps([program_key(config), repr(env), hash(env), *what], sort_keys=True)
         if key in self._programs:
             self._programs.move_to_end(key)
         else:
