@@ -28,10 +28,14 @@ def programs(overrides: list[str]) -> tuple[str, str]:
 def shares(first: list[str], second: list[str]) -> bool:
     """Whether a cache hands the program made for `first` back for `second`."""
     cache, made = CompileCache(), []
+
+    def make():  # stands in for compiling: counts the programs made
+        made.append(None)
+        return len(made)
+
     for overrides in (first, second):
         config = load("smoke", overrides)
-        cache.get(config, Trainer(config).raw_env, ["chunk", 2],
-                  lambda: made.append(1) or len(made))
+        cache.get(config, Trainer(config).raw_env, ["chunk", 2], make)
     return len(made) == 1
 
 
