@@ -2,8 +2,8 @@
 
 Compiled programs are shared between tests: every test process (and every `python -m jaxuav...`
 subprocess a test starts, which inherits the environment) uses one persistent XLA compilation
-cache for the session, so the same smoke-sized trainer is compiled once, not once per process.
-The cache returns the very executable that was compiled, so results are unchanged.
+cache, kept between runs of the suite, so a program is compiled once, not once per process or
+per run. The cache returns the very executable that was compiled, so results are unchanged.
 
 Tests compile for compile time (`TEST_FLAGS`): XLA's backend optimisation and its expensive
 LLVM passes off, and its older CPU fusion path. Nearly every test's programs are tiny and run
@@ -24,10 +24,8 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 # Keep XLA's CPU thread pool small on CI-sized machines (2 cores) unless the caller says otherwise.
@@ -42,13 +40,15 @@ USER_XLA_FLAGS = os.environ["JAXUAV_TEST_CALLER_XLA_FLAGS"]
 # A process started with flags of its own (a worker, a harness, an xla_defaults test) keeps
 # them; every subprocess a test starts inherits them.
 os.environ.setdefault("XLA_FLAGS", TEST_FLAGS)
-# The session's cache: made by the first process (pytest itself, or its controller under
-# xdist), which removes it at the end (`pytest_unconfigure`); its workers and subprocesses
-# inherit it.
-OWN_CACHE = None
+# Compiled programs are kept between runs of the suite in the user's cache (XDG_CACHE_HOME, or
+# ~/.cache: jaxuav/tests-xla), so a run compiles only the programs that changed since the last
+# one: XLA's cache is keyed on the program, the XLA flags, the backend and the jaxlib release,
+# and returns the very executable a compile would give. It is capped (least recently used
+# out). A cold run, as on a new machine: JAX_COMPILATION_CACHE_DIR=$(mktemp -d) pytest.
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
-    OWN_CACHE = tempfile.mkdtemp(prefix="jaxuav-tests-xla-")
-    os.environ["JAX_COMPILATION_CACHE_DIR"] = OWN_CACHE
+    _user_cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = str(_user_cache / "jaxuav" / "tests-xla")
+    os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(2 ** 30))  # 1 GiB
 # Programs that compile faster than this are compiled again rather than written and read back:
 # the hundreds of tiny eager ones cost more in file traffic than in compiling.
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.3")
@@ -141,11 +141,6 @@ def cli(capsys):
 LONGEST_FIRST = ("test_experiments.py", "test_resume.py", "test_train.py",
                  "test_crash_consistency.py", "test_weights.py", "test_evaluate.py",
                  "test_env.py", "test_devices.py", "test_learning.py", "test_distributed.py")
-
-
-def pytest_unconfigure(config):
-    if OWN_CACHE is not None:
-        shutil.rmtree(OWN_CACHE, ignore_errors=True)
 
 
 def pytest_collection_modifyitems(config, items):
