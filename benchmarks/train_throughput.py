@@ -102,11 +102,11 @@ def measure(case: dict, updates: int, repeats: int) -> dict:
     t0 = time.perf_counter()
     compiled = Chunk(trainer, config.seed_mode, updates, state)
     compile_s = time.perf_counter() - t0
-    state, _ = compiled(state)  # warm-up
+    state, _ = compiled(state, trainer.env_params)  # warm-up
     best = float("inf")
     for _ in range(repeats):
         t0 = time.perf_counter()
-        state, metrics = compiled(state)
+        state, metrics = compiled(state, trainer.env_params)
         jax.block_until_ready(metrics)
         best = min(best, time.perf_counter() - t0)
     steps = updates * config.env_steps_per_update * config.num_seeds

@@ -13,7 +13,12 @@ env of the contract with its params) and offers:
     actor_path                           where the actor lies in the state ("params.actor")
     loss_keys                            metrics that must stay finite
     describe() -> str                    one line for the start of a run
-    raw_env, env_params                  the env it trains in (after its own wrappers)
+    raw_env, env_params                  the env it trains in (after its own wrappers) and
+                                         its params. The host passes the params into its
+                                         programs as inputs: read self.env_params when traced
+                                         (init, run), never when built, so that runs differing
+                                         only in param values share programs
+                                         (`jaxuav.host.compiled.with_env_params`)
 
 MAPPO (`jaxuav.mappo.Trainer`: CTDE with critic="centralised", independent with "local") is
 the first. A new learner is a folder of its own and one entry in ALGORITHMS.

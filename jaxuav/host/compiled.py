@@ -4,13 +4,16 @@ A `Chunk` is num_updates updates of every seed in one compiled call. `CompileCac
 compiled programs for the runs that own it (a session, or a grid of runs) and hands one back
 for any run whose traced inputs are equal. It is bounded (least recently used first out).
 Its key is everything the programs trace: the config without its seed and without what only
-the host reads (`program_key`), and the env. The seed cannot leak into a program: the algorithm
-a program is traced from is built from the config with seed 0 (`traced_config`); seeds enter
-only as raw key data.
+the host reads (`program_key`), the env, and the types of the env's params. The seed cannot
+leak into a program: the algorithm a program is traced from is built from the config with seed 0
+(`traced_config`); seeds enter only as raw key data. The env's params are inputs of the
+programs, not constants in them (`with_env_params`), so runs that differ only in their values
+(reward weights, wind, episode length, a scenario id of the same env) share their programs.
 """
 
 from __future__ import annotations
 
+import copy
 import json
 from collections import OrderedDict
 from typing import Any, Callable
@@ -43,11 +46,29 @@ def program_key(config: Config) -> dict:
     """The part of `config` that the programs of a run are traced from: `traced_config` without
     HOST_ONLY, and without total_timesteps where no learning-rate schedule reads it (so a
     grid's runs that differ only in their length, such as a check at twice the steps, share
-    their programs)."""
+    their programs). The env's id and params values are left out too: the programs take the
+    params as inputs, and the env itself is keyed as built (`CompileCache.get`)."""
     key = traced_config(config).to_dict()
     for name in HOST_ONLY if config.anneal_lr else (*HOST_ONLY, "total_timesteps"):
         del key[name]
+    del key["env"]["id"], key["env"]["params"]
     return key
+
+
+def params_types(env_params: Any) -> str:
+    """The tree and the type of every leaf of an env's params: what a program that takes them
+    as inputs is compiled for (a weak-typed Python float and a float32 array are not alike)."""
+    return repr((jax.tree.structure(env_params), [jax.typeof(x) for x in
+                                                  jax.tree.leaves(env_params)]))
+
+
+def with_env_params(algorithm, env_params: Any):
+    """A copy of `algorithm` that reads `env_params` (inside a program: its traced inputs) as
+    its env's params. Algorithms read `self.env_params` when they are traced, never when they
+    are built, so the params a compiled program runs on are the ones it is called with."""
+    twin = copy.copy(algorithm)
+    twin.env_params = env_params
+    return twin
 
 
 def seed_mode(config: Config) -> str:
@@ -69,9 +90,12 @@ class CompileCache:
     def __len__(self) -> int:
         return len(self._programs)
 
-    def get(self, config: Config, env: Any, what: list, make: Callable[[], Any]) -> Any:
-        """make(), or the program made before for equal (program_key(config), env, what)."""
-        key = json.dumps([program_key(config), repr(env), hash(env), *what], sort_keys=True)
+    def get(self, algorithm, what: list, make: Callable[[], Any]) -> Any:
+        """make(), or the program made before for an algorithm of equal program_key(config),
+        env and params types, and equal `what`."""
+        env = algorithm.raw_env
+        key = json.dumps([program_key(algorithm.config), repr(env), hash(env),
+                          params_types(algorithm.env_params), *what], sort_keys=True)
         if key in self._programs:
             self._programs.move_to_end(key)
         else:
@@ -82,13 +106,14 @@ class CompileCache:
 
 
 class Chunk:
-    """num_updates updates of every seed: state batched over seeds -> (state, metrics with
-    leading axes (seeds, num_updates)). vmap and map compile one program over all seeds;
-    sequential compiles the single-seed program once and runs it for each seed in turn."""
+    """num_updates updates of every seed: (state batched over seeds, the env's params) ->
+    (state, metrics with leading axes (seeds, num_updates)). vmap and map compile one program
+    over all seeds; sequential compiles the single-seed program once and runs it for each seed
+    in turn. Any run whose algorithm `CompileCache` keys alike may call it with its own params."""
 
     def __init__(self, algorithm, mode: str, num_updates: int, state: Any):
-        def one(s):
-            return algorithm.run(s, num_updates)
+        def one(s, env_params):
+            return with_env_params(algorithm, env_params).run(s, num_updates)
 
         # On several devices (config.devices), inputs and outputs keep the state's layout.
         self.layout = Layout.of(algorithm.config)
@@ -96,29 +121,33 @@ class Chunk:
         if self.debug:  # every float op is checked; the first NaN/inf names its source line
             one = checkify.checkify(one, errors=checkify.float_checks)
         self.mode = mode
+        params = algorithm.env_params
         if mode == "sequential":
-            self._fn = self._compile(one, self._single(state, 0), env_axis=0)
+            self._fn = self._compile(one, self._single(state, 0), params, env_axis=0)
         else:
-            batched = jax.vmap(one) if mode == "vmap" else (lambda s: jax.lax.map(one, s))
-            self._fn = self._compile(batched, state, env_axis=1)
+            batched = (jax.vmap(one, in_axes=(0, None)) if mode == "vmap" else
+                       (lambda s, p: jax.lax.map(lambda x: one(x, p), s)))
+            self._fn = self._compile(batched, state, params, env_axis=1)
 
-    def _compile(self, fn, state: Any, env_axis: int):
+    def _compile(self, fn, state: Any, env_params: Any, env_axis: int):
         if self.layout is None:
-            return jax.jit(fn, donate_argnums=0).lower(state).compile()
+            return jax.jit(fn, donate_argnums=0).lower(state, env_params).compile()
         layout = self.layout.shardings(state, env_axis)
-        return jax.jit(fn, donate_argnums=0, in_shardings=(layout,),
-                       out_shardings=(layout, self.layout.replicated)).lower(state).compile()
+        return jax.jit(fn, donate_argnums=0, in_shardings=(layout, self.layout.replicated),
+                       out_shardings=(layout, self.layout.replicated)
+                       ).lower(state, env_params).compile()
 
     def _single(self, state: Any, i: int) -> Any:
         """Seed i of a state batched over seeds, on its layout."""
         single = _take_seed(state, i)
         return single if self.layout is None else self.layout.place(single, env_axis=0)
 
-    def __call__(self, state: Any):
+    def __call__(self, state: Any, env_params: Any):
         if self.mode != "sequential":
-            return self._checked(self._fn(state))
+            return self._checked(self._fn(state, env_params))
         seeds = jax.tree.leaves(state)[0].shape[0]
-        outs = [self._checked(self._fn(self._single(state, i))) for i in range(seeds)]
+        outs = [self._checked(self._fn(self._single(state, i), env_params))
+                for i in range(seeds)]
         return _stack_seeds(*outs)
 
     def _checked(self, out):
@@ -143,14 +172,17 @@ def initial_state(cache: CompileCache, algorithm, config: Config) -> Any:
     raw = np.asarray(jax.random.key_data(seed_keys(config)))
     layout = Layout.of(config)
 
-    def init(raw_keys):
-        return jax.vmap(algorithm.init)(jax.random.wrap_key_data(raw_keys))
+    def init(raw_keys, env_params):
+        keys = jax.random.wrap_key_data(raw_keys)
+        return jax.vmap(with_env_params(algorithm, env_params).init)(keys)
+
+    params = algorithm.env_params
 
     def compile_init():
         if layout is None:
-            return jax.jit(init).lower(raw).compile()
-        shardings = layout.shardings(jax.eval_shape(init, raw), env_axis=1)
+            return jax.jit(init).lower(raw, params).compile()
+        shardings = layout.shardings(jax.eval_shape(init, raw, params), env_axis=1)
         return jax.jit(init, in_shardings=layout.replicated,
-                       out_shardings=shardings).lower(raw).compile()
+                       out_shardings=shardings).lower(raw, params).compile()
 
-    return cache.get(config, algorithm.raw_env, ["init", config.num_seeds], compile_init)(raw)
+    return cache.get(algorithm, ["init", config.num_seeds], compile_init)(raw, params)

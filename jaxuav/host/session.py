@@ -209,7 +209,7 @@ class TrainingRun:
                     if n not in chunks:
                         t0 = time.perf_counter()
                         chunks[n] = self.cache.get(
-                            config, env, ["chunk", mode, n, config.num_seeds],
+                            self.algorithm, ["chunk", mode, n, config.num_seeds],
                             lambda: Chunk(self.algorithm, mode, n, self.state))
                         self.compile_s += time.perf_counter() - t0
                     problem, metrics, steps_per_s = self._run_chunk(chunks[n], n)
@@ -254,7 +254,7 @@ class TrainingRun:
         """Run one compiled chunk; (problem or None, host metrics, env steps per second)."""
         t0 = time.perf_counter()
         try:
-            new_state, metrics = chunk(self.state)
+            new_state, metrics = chunk(self.state, self.algorithm.env_params)
             metrics = jax.device_get(metrics)
             problem = report.nonfinite(metrics, new_state.params, self.algorithm.loss_keys,
                                        self.done_updates)

@@ -237,10 +237,10 @@ def poison_after(monkeypatch):
     def install(update: int):
         original = runner.Chunk.__call__
 
-        def poisoned(self, state):
+        def poisoned(self, state, env_params):
             if int(np.max(state.update)) >= update:
                 state = state.replace(params=jax.tree.map(lambda x: x * jnp.nan, state.params))
-            return original(self, state)
+            return original(self, state, env_params)
 
         monkeypatch.setattr(runner.Chunk, "__call__", poisoned)
     return install
