@@ -22,6 +22,7 @@ meaningless (the first example may include a compile) and are disabled.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import subprocess
@@ -43,12 +44,14 @@ os.environ.setdefault("XLA_FLAGS", TEST_FLAGS)
 # Compiled programs are kept between runs of the suite in the user's cache (XDG_CACHE_HOME, or
 # ~/.cache: jaxuav/tests-xla), so a run compiles only the programs that changed since the last
 # one: XLA's cache is keyed on the program, the XLA flags, the backend and the jaxlib release,
-# and returns the very executable a compile would give. It is capped (least recently used
-# out). A cold run, as on a new machine: JAX_COMPILATION_CACHE_DIR=$(mktemp -d) pytest.
+# and returns the very executable a compile would give. It is capped, least recently used out,
+# where filelock is installed (the test extra has it). A cold run, as on a new machine:
+# JAX_COMPILATION_CACHE_DIR=$(mktemp -d) pytest.
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     _user_cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
     os.environ["JAX_COMPILATION_CACHE_DIR"] = str(_user_cache / "jaxuav" / "tests-xla")
-    os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(2 ** 30))  # 1 GiB
+    if importlib.util.find_spec("filelock") is not None:  # JAX evicts under a file lock
+        os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(2 ** 30))  # 1 GiB
 # Programs that compile faster than this are compiled again rather than written and read back:
 # the hundreds of tiny eager ones cost more in file traffic than in compiling.
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.3")
