@@ -75,9 +75,9 @@ def test_a_shared_program_runs_on_the_params_it_is_given():
     config = load("smoke", [*SMOKE, *VALUES])
     other = Trainer(config)
     cache = CompileCache()
-    assert initial_state(cache, first, load("smoke", SMOKE)) is not None
-    state = initial_state(cache, other, config)  # the program compiled for `first`
-    assert len(cache) == 1
+    initial_state(cache, first, load("smoke", SMOKE))  # compiles the init program
+    state = initial_state(cache, other, config)
+    assert len(cache) == 1  # the init program compiled for `first`, run on `other`'s params
     chunk = Chunk(first, "sequential", 2, state)
     _, metrics = chunk(state, other.env_params)
     _, expected = jax.jit(make_train(config))(jax.random.key(config.seed))
