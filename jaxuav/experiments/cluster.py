@@ -49,10 +49,14 @@ class RayCells:
             # on this machine the cells are the work, so they run at the local runner's
             # priority. Beside another busy process a niced cell ran 3-4x slower.
             os.environ.setdefault("RAY_worker_niceness", "0")
+        # A cluster's workers get this process's XLA flags and cache directory as a runtime
+        # env. A local instance's workers are started from this process and inherit them; a
+        # runtime env there would only make Ray start a second set of workers (and their
+        # setup processes) beside the ones it starts at init.
+        runtime_env = None if address == "local" else {"env_vars": _jax_env()}
         try:
-            # Workers inherit this process's environment (XLA flags, the cache directory).
             ray.init(address=None if address == "local" else address,
-                     runtime_env={"env_vars": _jax_env()}, log_to_driver=False,
+                     runtime_env=runtime_env, log_to_driver=False,
                      include_dashboard=False if address == "local" else None,
                      configure_logging=False)
         except (ConnectionError, RuntimeError, ValueError) as err:

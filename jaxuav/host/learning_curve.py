@@ -4,11 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
 
 TITLES = {"return": "team return per episode", "success_rate": "agents at their goal",
           "crash_rate": "agents crashed", "entropy": "policy entropy"}
@@ -27,6 +23,13 @@ def panels(env) -> list[str]:
 def plot_learning_curve(rows: list[dict], path: str | Path, keys: list[str]) -> None:
     """rows: metrics.jsonl rows (one per update and seed), keys: the metrics to draw, one
     panel each. Mean over seeds, with min-max band."""
+    # Imported here, not with the module: every training process imports this one, and only
+    # one that finishes draws (matplotlib's import is a third of a second).
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
     seeds = sorted({r["seed"] for r in rows})
     keys = [k for k in keys if k in rows[0]]
     cols = min(4, len(keys))
