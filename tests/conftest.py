@@ -141,9 +141,44 @@ def cli(capsys):
 
 
 # Files by their measured time on one worker, longest first (test_experiments.py: minutes).
-LONGEST_FIRST = ("test_experiments.py", "test_resume.py", "test_train.py",
-                 "test_crash_consistency.py", "test_weights.py", "test_evaluate.py",
-                 "test_env.py", "test_devices.py", "test_learning.py", "test_distributed.py")
+# pyproject's addopts keep this order (--no-loadscope-reorder; xdist's own puts the files
+# with more tests first).
+LONGEST_FIRST = ("test_experiments.py", "test_distributed.py", "test_learning.py",
+                 "test_devices.py", "test_crash_consistency.py", "test_weights_learning.py",
+                 "test_weights.py", "test_resume.py", "test_export.py", "test_jaxmarl.py",
+                 "test_evaluate.py", "test_notebook.py", "test_train.py",
+                 "test_uav_sensor_faults.py", "test_jax_release.py", "test_pso.py",
+                 "test_program_store.py", "test_uav_intruders.py", "test_compile_cache.py",
+                 "test_replay.py", "test_commands.py", "test_committed_records.py",
+                 "test_uav_envelope.py")
+
+
+def mend_compilation_cache(root: Path) -> list[str]:
+    """Remove the halves of entries of XLA's persistent cache in `root` whose other half is
+    missing (an entry `-cache` without its access time `-atime`, or the reverse), under JAX's
+    lock; returns their names. A process killed between writing the two (a SIGKILL, a
+    timeout) leaves such an entry, and from then on JAX's eviction fails on it, so every later
+    write to the cache fails too (a warning per program) and each run compiles everything."""
+    import filelock
+
+    halves = {"-cache": "-atime", "-atime": "-cache"}
+    removed = []
+    with filelock.FileLock(root / ".lockfile", timeout=60):
+        for path in sorted(root.iterdir()):
+            suffix = path.name[-6:]
+            if suffix in halves and not path.with_name(path.name[:-6] + halves[suffix]).exists():
+                path.unlink(missing_ok=True)
+                removed.append(path.name)
+    return removed
+
+
+def pytest_sessionstart(session):
+    """Mend the suite's compilation cache before any worker compiles (where the suite caps
+    it, which needs filelock, JAX evicts and can be stopped by a damaged entry)."""
+    root = Path(os.environ["JAX_COMPILATION_CACHE_DIR"])
+    if (not os.environ.get("PYTEST_XDIST_WORKER") and root.is_dir()
+            and importlib.util.find_spec("filelock") is not None):
+        mend_compilation_cache(root)
 
 
 def pytest_collection_modifyitems(config, items):

@@ -26,6 +26,7 @@ from jax.experimental import checkify
 from jaxuav.algorithms import seed_keys
 from jaxuav.config import Config
 from jaxuav.devices import Layout
+from jaxuav.program_store import compile_program
 
 
 class NonFiniteError(RuntimeError):
@@ -80,6 +81,26 @@ def seed_mode(config: Config) -> str:
     return "vmap" if jax.default_backend() == "gpu" else "sequential"
 
 
+def program_identity(algorithm, what: list) -> str:
+    """Everything a program of `algorithm` traces that its inputs' types do not show:
+    program_key of its config, its env (as its repr shows it: every static size), the types
+    of the env's params, and `what`. The same in every process, unlike a hash."""
+    return json.dumps([program_key(algorithm.config), repr(algorithm.raw_env),
+                       params_types(algorithm.env_params), *what], sort_keys=True)
+
+
+def compile_traced(algorithm, fn: Callable, args: tuple, what: list,
+                   donate_argnums: tuple[int, ...] = ()) -> Callable:
+    """fn of `algorithm` compiled for `args`, through the program store: a process that
+    traced it before left it there (`jaxuav.program_store`)."""
+    identity = program_identity(algorithm, what)
+    # An env without a repr of its own (object.__repr__, an address) has no identity that
+    # another process could find: its programs are compiled for this process only.
+    return compile_program(fn, args, identity if " at 0x" not in identity else None,
+                           owners=(type(algorithm), type(algorithm.raw_env)),
+                           donate_argnums=donate_argnums)
+
+
 class CompileCache:
     """Compiled programs keyed on everything they trace; at most `size` are kept."""
 
@@ -93,9 +114,7 @@ class CompileCache:
     def get(self, algorithm, what: list, make: Callable[[], Any]) -> Any:
         """make(), or the program made before for an algorithm of equal program_key(config),
         env and params types, and equal `what`."""
-        env = algorithm.raw_env
-        key = json.dumps([program_key(algorithm.config), repr(env), hash(env),
-                          params_types(algorithm.env_params), *what], sort_keys=True)
+        key = json.dumps([program_identity(algorithm, what), hash(algorithm.raw_env)])
         if key in self._programs:
             self._programs.move_to_end(key)
         else:
@@ -122,14 +141,18 @@ class Chunk:
             one = checkify.checkify(one, errors=checkify.float_checks)
         self.mode = mode
         params = algorithm.env_params
+        what = ["chunk", mode, num_updates]
         if mode == "sequential":
-            self._fn = self._compile(one, self._single(state, 0), params, env_axis=0)
+            self._fn = self._compile(algorithm, one, self._single(state, 0), params, what,
+                                     env_axis=0)
         else:
             batched = (jax.vmap(one, in_axes=(0, None)) if mode == "vmap" else
                        (lambda s, p: jax.lax.map(lambda x: one(x, p), s)))
-            self._fn = self._compile(batched, state, params, env_axis=1)
+            self._fn = self._compile(algorithm, batched, state, params, what, env_axis=1)
 
-    def _compile(self, fn, state: Any, env_params: Any, env_axis: int):
+    def _compile(self, algorithm, fn, state: Any, env_params: Any, what: list, env_axis: int):
+        if self.layout is None and not self.debug:
+            return compile_traced(algorithm, fn, (state, env_params), what, donate_argnums=(0,))
         if self.layout is None:
             return jax.jit(fn, donate_argnums=0).lower(state, env_params).compile()
         layout = self.layout.shardings(state, env_axis)
@@ -180,7 +203,7 @@ def initial_state(cache: CompileCache, algorithm, config: Config) -> Any:
 
     def compile_init():
         if layout is None:
-            return jax.jit(init).lower(raw, params).compile()
+            return compile_traced(algorithm, init, (raw, params), ["init"])
         shardings = layout.shardings(jax.eval_shape(init, raw, params), env_axis=1)
         return jax.jit(init, in_shardings=layout.replicated,
                        out_shardings=shardings).lower(raw, params).compile()

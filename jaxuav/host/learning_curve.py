@@ -34,8 +34,12 @@ def plot_learning_curve(rows: list[dict], path: str | Path, keys: list[str]) -> 
     keys = [k for k in keys if k in rows[0]]
     cols = min(4, len(keys))
     rows_of_panels = -(-len(keys) // cols)
-    fig, axes = plt.subplots(rows_of_panels, cols, figsize=(4 * cols, 3.5 * rows_of_panels),
-                             constrained_layout=True, squeeze=False)
+    width, height = 4 * cols, 3.5 * rows_of_panels  # inches
+    fig, axes = plt.subplots(rows_of_panels, cols, figsize=(width, height), squeeze=False)
+    # Fixed margins in inches (room for the tick labels, each panel's title and x label, and
+    # the figure's title): a layout engine measured every text at each save, 0.4 s a run.
+    fig.subplots_adjust(left=0.55 / width, right=1 - 0.15 / width, bottom=0.5 / height,
+                        top=1 - 0.7 / height, wspace=0.6 / (4 - 0.7), hspace=0.95 / (3.5 - 1.2))
     for ax in axes.flat[len(keys):]:
         ax.set_visible(False)
     for ax, key in zip(axes.flat, keys):

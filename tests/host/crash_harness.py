@@ -96,6 +96,11 @@ def install(point: str, n: int, delay: float) -> None:
 
 def run(point: str, n: int, delay: float, train_args: list[str]) -> int:
     install(point, n, delay)
+    import jax
+
+    # A process that dies at a chosen moment reads compiled programs but writes none: killed
+    # inside a write, it would leave the persistent cache an entry without its access time.
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1e9)
     from jaxuav.train import main
 
     return main(train_args)
