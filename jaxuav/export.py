@@ -180,13 +180,21 @@ def _jax_bytes(decision: Decision) -> bytes:
 def _onnx_bytes(decision: Decision) -> bytes:
     """jax2onnx converts the decision's jaxpr, traced with plain JAX first: jax2onnx's own
     tracing replaces jax.numpy functions, which distrax's distribution cannot go through; the
-    jaxpr holds only primitives, which it converts (`_primitives_only`)."""
+    jaxpr holds only primitives, which it converts (`_primitives_only`). It also leaves some
+    of them replaced after it returns (jnp.cumsum by one that takes no positional axis, which
+    broke the safety filter in the same process), so jax.numpy is put back as it was."""
     from jax2onnx import to_onnx
 
     closed = jax.make_jaxpr(decision.fn)(*decision.input_specs())
-    model = to_onnx(_primitives_only(closed), decision.input_specs(),
-                    input_names=decision.input_names, output_names=decision.output_names,
-                    model_name="jaxuav_policy")
+    before = dict(vars(jnp))
+    try:
+        model = to_onnx(_primitives_only(closed), decision.input_specs(),
+                        input_names=decision.input_names, output_names=decision.output_names,
+                        model_name="jaxuav_policy")
+    finally:
+        for name, value in before.items():
+            if vars(jnp).get(name) is not value:
+                setattr(jnp, name, value)
     return model.SerializeToString()
 
 

@@ -106,7 +106,10 @@ def test_exported_actions_equal_the_policy_on_10000_recorded_observations(case, 
     assert obs.shape[0] * obs.shape[1] >= OBSERVATIONS and starts[1:].any()  # resets inside
     path = tmp_path / f"policy.{fmt}"
     batch = 1 if name == "lstm" else obs.shape[1]  # one UAV per call, and the whole team
+    before = dict(vars(jnp))
     meta = export(source, fmt, path, shielded=bool(shield), batch=batch)
+    # jax2onnx left jnp.cumsum replaced, which broke the safety filter later in the process.
+    assert all(vars(jnp)[k] is v for k, v in before.items()), "jax.numpy left changed"
     assert meta["parity_check"]["max_abs_action_difference"] <= PARITY_TOLERANCE
     got = replay(fmt, path, obs, starts, batch)
     assert float(np.max(np.abs(got - actions))) <= PARITY_TOLERANCE

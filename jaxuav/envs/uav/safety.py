@@ -246,7 +246,7 @@ def _escape(o, v_safe, params: EnvParams, shield: ShieldParams) -> jax.Array:
     k = jnp.arange(1, ESCAPE_HORIZON + 1, dtype=v_h.dtype)[:, None, None, None]  # (H,1,1,1)
     vel_k = v_h[None, :, None] + jnp.clip(targets[None] - v_h[None, :, None],
                                           -k * accel_dt, k * accel_dt)  # (H, N, C, 2)
-    moved = jnp.cumsum(vel_k, 0) * params.dt  # (H, N, C, 2) UAV displacement after k steps
+    moved = jnp.cumsum(vel_k, axis=0) * params.dt  # (H, N, C, 2) UAV displacement after k steps
     drift = k[..., None] * params.dt * o.ob_vel[None, :, None]  # (H, N, 1, L, 2) obstacles
     rel = o.ob_centre[None, :, None] + drift - moved[:, :, :, None]  # (H, N, C, L, 2)
     clearance = jnp.sqrt(jnp.sum(rel ** 2, -1)) - reach[None, :, None]
