@@ -105,8 +105,8 @@ def _export(fn: Callable, in_tree, avals: list) -> tuple[export.Exported, Any] |
     specs = [jax.ShapeDtypeStruct(a.shape, a.dtype, weak_type=a.weak_type) for a in avals]
     try:
         exported = export.export(jax.jit(flat))(*specs)
-    except NotImplementedError:  # host callbacks: fn is compiled as it is, and errors of
-        return None              # its own come up again there
+    except NotImplementedError:  # export refuses host callbacks; fn's own errors come up
+        return None              # again where it is compiled as it is
     except ValueError as err:  # a custom call without a stable target
         if "Cannot serialize" not in str(err):
             raise
