@@ -12,7 +12,9 @@ its subfolder `jaxuav-programs`, and nowhere otherwise. An entry is keyed on wha
 says the program traces, the types of its inputs, the source of jaxuav and of the modules that
 define the caller's classes, the releases of the libraries it is traced through, and the JAX
 options that change tracing. So a changed line of code or a new release is a miss, never a
-stale program. An entry that cannot be read is traced again and replaced. The folder keeps at
+stale program. A caller that takes functions as inputs names them by `function_identity`
+(`named` marks a closure with what it closes over), and only functions with one are stored.
+An entry that cannot be read is traced again and replaced. The folder keeps at
 most `MAX_ENTRIES`, least recently used out. Entries are pickles (the output's tree refers to
 its classes by name), trusted like the compiled code in XLA's cache beside them.
 """
@@ -33,9 +35,10 @@ from typing import Any, Callable, Sequence
 
 import jax
 from jax import export
+from jax.tree_util import Partial
 
 FOLDER = "jaxuav-programs"
-MAX_ENTRIES = 2048  # a run of the test suite stores about 110 (14 MB)
+MAX_ENTRIES = 2048  # a run of the test suite reads about 120-180 (13-21 MB)
 FORMAT = 1
 # Libraries a program may be traced through; their releases are part of every key.
 TRACED_THROUGH = ("jax", "jaxlib", "flax", "optax", "distrax", "chex", "jaxmarl", "crazyflow")
@@ -90,6 +93,57 @@ def compile_program(fn: Callable, args: Sequence[Any], identity: str | None,
         return jax.tree.unflatten(out_tree, compiled(*jax.tree.leaves(tuple(call_args))))
 
     return call
+
+
+IDENTITY = "program_identity"  # the attribute `named` sets
+
+
+def named(fn: Callable, identity: str) -> Callable:
+    """fn, marked with what its trace depends on besides its arguments' types and jaxuav's
+    source (for a closure: what it closes over), so programs that call it can be stored."""
+    setattr(fn, IDENTITY, identity)
+    return fn
+
+
+def function_identity(fn: Any) -> str | None:
+    """What `fn` traces, the same in every process: its `named` identity; for a
+    functools.partial, its function's and its arguments' reprs; for a function of jaxuav's
+    own modules without a closure, its name (the source digest covers its code). None for
+    anything else (a lambda, a closure, another library's function): it cannot be stored."""
+    marked = getattr(fn, IDENTITY, None)
+    if marked is not None:
+        return marked
+    # jax's Partial keeps a functools.partial it is given inside a shim of its own.
+    if isinstance(fn, functools.partial) or type(fn).__name__ == "_HashableCallableShim":
+        inner = function_identity(fn.func)
+        bound = repr((fn.args, sorted(fn.keywords.items())))
+        return None if inner is None or " at 0x" in bound else f"partial({inner}, {bound})"
+    qualname = getattr(fn, "__qualname__", "")
+    if (inspect.isfunction(fn) and fn.__closure__ is None and "<" not in qualname
+            and fn.__module__.split(".")[0] == "jaxuav"):
+        return f"{fn.__module__}.{qualname}"
+    return None
+
+
+def tree_identity(tree: Any) -> str | None:
+    """The structure of `tree` (what the types of its leaves do not show), every
+    `jax.tree_util.Partial` in it by its function's identity; None where a function has none."""
+    leaves, treedef = jax.tree.flatten(tree, is_leaf=lambda x: isinstance(x, Partial))
+    parts = []
+    for leaf in leaves:
+        if not isinstance(leaf, Partial):
+            try:
+                jax.typeof(leaf)
+            except TypeError:  # not an array: a program cannot take it as an input
+                return None
+            parts.append("*")
+            continue
+        fn, bound = function_identity(leaf.func), tree_identity((leaf.args, leaf.keywords))
+        if fn is None or bound is None:
+            return None
+        parts.append(f"Partial({fn}, {bound})")
+    out = f"{treedef} {parts}"
+    return None if " at 0x" in out else out
 
 
 def _export(fn: Callable, in_tree, avals: list) -> tuple[export.Exported, Any] | None:

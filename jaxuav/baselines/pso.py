@@ -66,6 +66,7 @@ import jax.numpy as jnp
 from jax.tree_util import Partial
 
 from jaxuav.envs.uav.types import EnvParams, EnvState
+from jaxuav.program_store import named
 
 
 TUNED_UAVS = 4  # the team size PSOConfig's defaults were tuned at
@@ -310,7 +311,7 @@ def _policy(env, config: PSOConfig) -> Callable:
         action = expand(new, config.horizon)[offset]
         return action, PSOCarry(plan=new, clock=carry.clock + 1)
 
-    return policy
+    return named(policy, f"pso_policy({env!r}, {config!r})")
 
 
 def pso_policy(env, params: EnvParams, config: PSOConfig | None = None

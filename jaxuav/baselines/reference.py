@@ -60,6 +60,7 @@ from jax.tree_util import Partial
 
 from jaxuav.envs.uav.obs_layout import ObsLayout, decode_obs
 from jaxuav.envs.uav.types import EnvParams
+from jaxuav.program_store import named
 
 
 DEFAULT_LAYOUT = ObsLayout(3, 3, 2, 16)  # UAV-v0's
@@ -248,7 +249,7 @@ def _policy(layout: ObsLayout) -> Callable:
     """One function object per slot layout, so compiled rollouts are reused."""
     def policy(params: EnvParams, config: ReferenceConfig, key: jax.Array, obs: jax.Array):
         return reference_action(obs, params, layout, config)
-    return policy
+    return named(policy, f"reference_policy({layout!r})")
 
 
 def reference_policy(env, params: EnvParams, config: ReferenceConfig = ReferenceConfig()

@@ -86,4 +86,7 @@ class Wrapper:
         return hash((type(self), self.env))
 
     def __repr__(self) -> str:
-        return f"{type(self).__name__}({self.env!r})"
+        # Every attribute, so wrappers that differ show differently: compiled programs are
+        # stored under their env's repr (jaxuav.program_store).
+        fields = ", ".join(f"{name}={value!r}" for name, value in vars(self).items())
+        return f"{type(self).__name__}({fields})"

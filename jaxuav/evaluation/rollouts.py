@@ -18,10 +18,18 @@ evaluation key; with the flag off the compiled programs are the ones without it.
 policy_fn is a static argument of the compiled rollout: pass the same function object to reuse
 it. To evaluate new network weights without recompiling, pass
 `jax.tree_util.Partial(apply_fn, weights)`; its arrays are traced, only apply_fn is static.
+
+Where every part of a rollout has an identity that another process would find alike (the env's
+repr, and each function's: `jaxuav.program_store.function_identity`, which the policies,
+planners and random actions of jaxuav have), the compiled rollout goes through the program
+store: a later process reads it back instead of tracing it. Any other rollout is compiled in
+this process as before.
 """
 
 from __future__ import annotations
 
+import json
+from collections import OrderedDict
 from functools import partial
 from typing import Any, Callable
 
@@ -31,6 +39,7 @@ import numpy as np
 from jax.tree_util import Partial
 
 from jaxuav.env import AutoResetWrapper
+from jaxuav.program_store import compile_program, tree_identity
 
 
 def _stateless(policy: Callable, key: jax.Array, obs: jax.Array, carry: Any, done: jax.Array,
@@ -46,9 +55,48 @@ def _as_recurrent(policy_fn: Callable, init_carry: Any) -> tuple[Partial, Any]:
     return Partial(_stateless, policy), ()
 
 
-@partial(jax.jit, static_argnames=("env", "num_episodes", "with_state"))
-def _rollout_stats(env, policy: Partial, key: jax.Array, num_episodes: int, params: Any,
-                   init_carry: Any, with_state: bool = False) -> dict[str, jax.Array]:
+_STORED: OrderedDict[str, Callable] = OrderedDict()  # this process's, by identity and types
+MAX_STORED = 64
+_stored_compiles = 0
+
+
+def programs_compiled() -> int:
+    """Rollout programs compiled in this process so far (through the store or not)."""
+    return _stored_compiles + _rollout_stats._cache_size() + _episode._cache_size()
+
+
+def _env_chain(env) -> list[type]:
+    """The classes of env and of every env it wraps (whose modules a rollout traces)."""
+    types = [type(env)]
+    while hasattr(env, "env"):
+        env = env.env
+        types.append(type(env))
+    return types
+
+
+def _through_store(name: str, body: Callable, env, static: dict, args: tuple):
+    """body(env, *args, **static) compiled through the program store, or None where the
+    rollout has no identity another process would find alike (see the module docstring)."""
+    tree = tree_identity(args)
+    if tree is None or " at 0x" in repr(env):
+        return None
+    identity = json.dumps([name, repr(env), sorted(static.items()), tree])
+    types = repr([jax.typeof(x) for x in jax.tree.leaves(args)])
+    program = _STORED.get(identity + types)
+    if program is None:
+        global _stored_compiles
+        _stored_compiles += 1
+        program = compile_program(lambda *a: body(env, *a, **static), args, identity,
+                                  owners=_env_chain(env))
+        _STORED[identity + types] = program
+        while len(_STORED) > MAX_STORED:
+            _STORED.popitem(last=False)
+    _STORED.move_to_end(identity + types)
+    return program(*args)
+
+
+def _rollout_stats_of(env, policy: Partial, key: jax.Array, params: Any, init_carry: Any,
+                      num_episodes: int, with_state: bool = False) -> dict[str, jax.Array]:
     wrapped = AutoResetWrapper(env)
     k_reset, key = jax.random.split(key)
     obs, state = jax.vmap(wrapped.reset, (0, None))(jax.random.split(k_reset, num_episodes),
@@ -83,6 +131,10 @@ def _rollout_stats(env, policy: Partial, key: jax.Array, num_episodes: int, para
     return jax.lax.while_loop(lambda loop: ~jnp.all(loop[-1]), body, loop)[-2]
 
 
+_rollout_stats = partial(jax.jit, static_argnames=("env", "num_episodes", "with_state"))(
+    _rollout_stats_of)
+
+
 def rollout_stats(env, policy_fn: Callable, key: jax.Array, num_episodes: int,
                   params: Any, init_carry: Any = None, *, with_state: bool = False
                   ) -> dict[str, np.ndarray]:
@@ -99,7 +151,11 @@ def rollout_stats(env, policy_fn: Callable, key: jax.Array, num_episodes: int,
     with_state: also pass the env's state to policy_fn (see the module docstring).
     """
     policy, carry = _as_recurrent(policy_fn, init_carry)
-    stats = _rollout_stats(env, policy, key, num_episodes, params, carry, with_state=with_state)
+    static = {"num_episodes": num_episodes, "with_state": with_state}
+    stats = _through_store("rollout_stats", _rollout_stats_of, env, static,
+                           (policy, key, params, carry))
+    if stats is None:
+        stats = _rollout_stats(env, policy, key, params, carry, **static)
     return {name: np.asarray(value) for name, value in jax.device_get(stats).items()}
 
 
@@ -118,7 +174,10 @@ def rollout_episode(env, policy_fn: Callable, key: jax.Array, params: Any,
     """
     policy, carry = _as_recurrent(policy_fn, init_carry)
     num_steps = int(params.max_steps) if num_steps is None else num_steps
-    record, final = _episode(env, policy, key, params, carry, num_steps, with_state=with_state)
+    static = {"num_steps": num_steps, "with_state": with_state}
+    out = _through_store("rollout_episode", _episode_of, env, static, (policy, key, params, carry))
+    record, final = out if out is not None else _episode(env, policy, key, params, carry,
+                                                         **static)
     record, final = jax.device_get((record, final))
     length = int(record["length"])
     traj = {
@@ -134,9 +193,8 @@ def rollout_episode(env, policy_fn: Callable, key: jax.Array, params: Any,
     return traj, final
 
 
-@partial(jax.jit, static_argnames=("env", "num_steps", "with_state"))
-def _episode(env, policy: Partial, key: jax.Array, params: Any, init_carry: Any,
-             num_steps: int, with_state: bool = False):
+def _episode_of(env, policy: Partial, key: jax.Array, params: Any, init_carry: Any,
+                num_steps: int, with_state: bool = False):
     k_reset, key = jax.random.split(key)
     obs, state = env.reset(k_reset, params)
     done = jnp.ones(env.num_agents, bool)
@@ -176,3 +234,6 @@ def _episode(env, policy: Partial, key: jax.Array, params: Any, init_carry: Any,
     if moving:
         record["obstacles"] = jnp.concatenate([state.obstacles[None], out["obstacles"]])
     return record, final
+
+
+_episode = partial(jax.jit, static_argnames=("env", "num_steps", "with_state"))(_episode_of)

@@ -36,6 +36,7 @@ from jaxuav.env.conditioning import append_weights, check_weights
 from jaxuav.evaluation import rollout_episode, rollout_stats
 from jaxuav.networks import ActorSpec
 from jaxuav.policy import files
+from jaxuav.program_store import named
 
 
 class Policy:
@@ -241,7 +242,7 @@ def _step_function(spec: ActorSpec, deterministic: bool) -> Callable:
         action = dist.mode() if deterministic else dist.sample(seed=key)
         return jnp.clip(action[0], -1.0, 1.0), hidden
 
-    return step
+    return named(step, f"actor_step({spec!r}, deterministic={deterministic})")
 
 
 @functools.lru_cache(maxsize=32)

@@ -4,6 +4,7 @@ on everything its trace depends on; a damaged entry is traced again and replaced
 that cannot be exported is compiled as it is, and the folder stays bounded. And the suite
 mends the damage a killed process can leave in XLA's capped cache."""
 
+import functools
 import subprocess
 import sys
 import textwrap
@@ -14,8 +15,13 @@ import numpy as np
 import pytest
 
 from conftest import metric_rows
+from jax.tree_util import Partial
+
 from jaxuav import program_store
-from jaxuav.program_store import compile_program
+from jaxuav.baselines import reference
+from jaxuav.envs.uav import UAVEnv
+from jaxuav.envs.uav.safety import ShieldParams, Shielded
+from jaxuav.program_store import compile_program, function_identity, named, tree_identity
 
 
 class Traced:
@@ -107,10 +113,38 @@ def test_the_folder_keeps_the_most_recently_used(tmp_path, monkeypatch):
     assert fn.traces == 3  # the newest was kept
 
 
+def _module_level(key, obs):
+    return obs
+
+
+def test_functions_have_identities_only_where_every_process_would_find_them_alike():
+    scale = 2.0
+    assert function_identity(_module_level) is None  # the tests' module is not jaxuav's
+    assert function_identity(reference.random_action) == "jaxuav.baselines.reference.random_action"
+    assert function_identity(lambda key, obs: obs * scale) is None
+    assert function_identity(named(lambda key, obs: obs * scale, "times two")) == "times two"
+    assert function_identity(functools.partial(reference.random_action, action_size=3)) != \
+        function_identity(functools.partial(reference.random_action, action_size=4))
+    assert function_identity(functools.partial(reference.random_action, object())) is None
+    random3 = Partial(reference.random_policy(3))  # jax keeps the partial in a shim
+    assert tree_identity((random3, jnp.zeros(2))) != \
+        tree_identity((Partial(reference.random_policy(4)), jnp.zeros(2)))
+    assert tree_identity((Partial(lambda key, obs: obs), jnp.zeros(2))) is None
+    assert tree_identity(({"a": jnp.zeros(2)}, object())) is None  # not an input a program takes
+    assert tree_identity({"a": 1.0, "b": jnp.zeros(2)}) != tree_identity({"a": 1.0, "c": 0.0})
+
+
+def test_wrappers_that_differ_show_differently():
+    env = UAVEnv(num_uavs=2)
+    loose = Shielded(env, ShieldParams(braking=1.0))
+    assert loose != Shielded(env) and repr(loose) != repr(Shielded(env))
+    assert "braking=1.0" in repr(loose) and repr(Shielded(env)).startswith("Shielded(env=UAVEnv(")
+
+
 @pytest.mark.slow
 def test_a_run_in_a_fresh_process_reads_the_programs_another_left(tmp_path):
-    """Two processes train the smoke config: the second traces none of the run's programs
-    and logs the same numbers."""
+    """Two processes train the smoke config and fly the policy and a planner: the second
+    traces none of the programs and gives the same numbers."""
     script = textwrap.dedent(f"""
         import sys
         from pathlib import Path
@@ -121,14 +155,28 @@ def test_a_run_in_a_fresh_process_reads_the_programs_another_left(tmp_path):
         traced, export = [], program_store._export
         program_store._export = lambda *args: traced.append(1) or export(*args)
         assert run(load("smoke"), Path(sys.argv[1]), progress=False) == 0
+        import jax, json
+        from jaxuav.baselines.reference import reference_policy
+        from jaxuav.evaluation import rollout_stats
+        from jaxuav.policy import Policy
+        policy = Policy.load(Path(sys.argv[1]))
+        env, params = policy.env, policy.config.env_params()
+        flown = policy.rollout(env, params, jax.random.key(5), 8)  # through the filter
+        planned = rollout_stats(env, reference_policy(env, params), jax.random.key(5), 8, params)
+        print("returns", json.dumps([flown["return"].tolist(), planned["return"].tolist()]))
         print("traced", len(traced))
     """)
+    returns = []
     for i in (1, 2):
         done = subprocess.run([sys.executable, "-c", script, str(tmp_path / f"run{i}")],
                               capture_output=True, text=True, timeout=600)
         assert done.returncode == 0, done.stderr[-2000:]
-        assert f"traced {2 if i == 1 else 0}\n" in done.stdout  # init and one chunk size
+        # init, one chunk size, the policy's rollout and the planner's
+        assert f"traced {4 if i == 1 else 0}\n" in done.stdout
+        returns.append(next(line for line in done.stdout.splitlines()
+                            if line.startswith("returns")))
     assert metric_rows(tmp_path / "run1") == metric_rows(tmp_path / "run2")
+    assert returns[0] == returns[1]  # the rollouts read back run as the traced ones
 
 
 def test_the_suite_mends_a_compilation_cache_entry_left_half_written(tmp_path):

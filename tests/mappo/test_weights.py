@@ -198,9 +198,9 @@ def test_a_grid_of_weights_compiles_once_and_changes_the_policy(conditioned_run)
     policy = Policy.load(conditioned_run)
     env, params = make_env(policy.config), policy.config.env_params()
     grid = parse_grid("3", 3)
-    before = rollouts._rollout_stats._cache_size()
+    before = rollouts.programs_compiled()
     points = fly(policy, env, params, grid, jax.random.key(7), EPISODES)
-    assert rollouts._rollout_stats._cache_size() - before <= 1
+    assert rollouts.programs_compiled() - before <= 1
     returns = [p["return"]["mean"] for p in points]
     assert len(set(np.round(returns, 6))) > 1  # each ω weighs the return differently
     obs = jnp.zeros((2, env.obs_size))
