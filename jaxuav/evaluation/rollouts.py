@@ -77,6 +77,7 @@ def _env_chain(env) -> list[type]:
 def _through_store(name: str, body: Callable, env, static: dict, args: tuple):
     """body(env, *args, **static) compiled through the program store, or None where the
     rollout has no identity another process would find alike (see the module docstring)."""
+    global _stored_compiles
     tree = tree_identity(args)
     if tree is None or " at 0x" in repr(env):
         return None
@@ -84,7 +85,6 @@ def _through_store(name: str, body: Callable, env, static: dict, args: tuple):
     types = repr([jax.typeof(x) for x in jax.tree.leaves(args)])
     program = _STORED.get(identity + types)
     if program is None:
-        global _stored_compiles
         _stored_compiles += 1
         program = compile_program(lambda *a: body(env, *a, **static), args, identity,
                                   owners=_env_chain(env))
