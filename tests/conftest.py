@@ -13,7 +13,7 @@ every comparison a test makes is between runs compiled alike. Training amplifies
 though (after 10 updates parameters differ by 1e-2), and a short weight-conditioned run learned
 its weights less well under other flags. So a test that judges what a run learns is marked
 `xla_defaults` and runs in a fresh interpreter under XLA's defaults, the flags the product runs
-with.
+with (one interpreter for those of a file).
 
 The environment tests jit-compile each distinct function once per module (module-scoped
 fixtures); hypothesis examples then reuse those compiled functions, so per-example deadlines are
@@ -188,16 +188,67 @@ def pytest_collection_modifyitems(config, items):
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
 
 
+# Outcomes of the xla_defaults tests run in a fresh interpreter, by node id, until reported.
+_UNDER_DEFAULTS_OUTCOMES: dict[str, tuple[str, str]] = {}
+REPORT_TO = "JAXUAV_TEST_REPORT_TO"  # the fresh interpreter writes its outcomes there
+
+
 def pytest_pyfunc_call(pyfuncitem):
     """An `xla_defaults` test runs in a fresh interpreter (this one's flags are fixed at its
-    first compile): `python -m pytest NODEID` under XLA's defaults, or the caller's flags."""
+    first compile) under XLA's defaults, or the caller's flags: the first such test of a file
+    runs all of them that this session runs, in one interpreter (`python -m pytest NODEIDS`),
+    and each reports its own outcome there."""
     if pyfuncitem.get_closest_marker("xla_defaults") is None or os.environ.get(UNDER_DEFAULTS):
         return None
-    env = {**os.environ, UNDER_DEFAULTS: "1", "XLA_FLAGS": USER_XLA_FLAGS or DEFAULT_FLAGS}
-    done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-o", "addopts=",
-                           "-p", "no:cacheprovider", pyfuncitem.nodeid], cwd=ROOT, env=env,
-                          capture_output=True, text=True)
-    if done.returncode != 0:
-        pytest.fail(f"under XLA's default flags, in a fresh interpreter:\n"
-                    f"{done.stdout[-6000:]}{done.stderr[-2000:]}", pytrace=False)
+    if pyfuncitem.nodeid not in _UNDER_DEFAULTS_OUTCOMES:
+        _UNDER_DEFAULTS_OUTCOMES.update(_under_defaults([
+            item.nodeid for item in pyfuncitem.session.items
+            if item.path == pyfuncitem.path and item.get_closest_marker("xla_defaults")
+            and item.nodeid not in _UNDER_DEFAULTS_OUTCOMES]))
+    outcome, text = _UNDER_DEFAULTS_OUTCOMES.pop(pyfuncitem.nodeid)
+    if outcome == "skipped":
+        pytest.skip(text)
+    if outcome != "passed":
+        pytest.fail(f"under XLA's default flags, in a fresh interpreter:\n{text}",
+                    pytrace=False)
     return True
+
+
+def _under_defaults(nodeids: list[str]) -> dict[str, tuple[str, str]]:
+    """{node id: (outcome, text)} of `nodeids` run in one fresh interpreter under XLA's
+    defaults (or the caller's flags). text: a failure's report, a skip's reason."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        report = Path(tmp) / "outcomes.jsonl"
+        env = {**os.environ, UNDER_DEFAULTS: "1", REPORT_TO: str(report),
+               "XLA_FLAGS": USER_XLA_FLAGS or DEFAULT_FLAGS}
+        done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-o", "addopts=",
+                               "-p", "no:cacheprovider", *nodeids], cwd=ROOT, env=env,
+                              capture_output=True, text=True)
+        outcomes: dict[str, tuple[str, str]] = {}
+        for line in (report.read_text().splitlines() if report.exists() else []):
+            row = json.loads(line)
+            if outcomes.get(row["nodeid"], ("passed",))[0] == "passed":  # the first not passed
+                outcomes[row["nodeid"]] = (row["outcome"], row["text"])
+    lost = (f"no outcome (the interpreter exited with code {done.returncode}):\n"
+            f"{done.stdout[-6000:]}{done.stderr[-2000:]}")
+    return {n: outcomes.get(n, ("failed", lost)) for n in nodeids}
+
+
+def pytest_runtest_logreport(report):
+    """In the fresh interpreter of the xla_defaults tests: each phase's outcome, for the
+    process that started it (a failure with its report and captured output)."""
+    path = os.environ.get(REPORT_TO)
+    if not path or not os.environ.get(UNDER_DEFAULTS):
+        return
+    if report.skipped:
+        text = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
+    elif report.failed:
+        text = "\n".join([report.longreprtext, *(f"{name}\n{body[-4000:]}"
+                                                for name, body in report.sections)])
+    else:
+        text = ""
+    with open(path, "a") as out:
+        out.write(json.dumps({"nodeid": report.nodeid, "outcome": report.outcome,
+                              "text": text[-8000:]}) + "\n")

@@ -23,7 +23,7 @@ from jaxuav.evaluation.summary import summarise
 from jaxuav.experiments.grid import Cell, differences
 from jaxuav.front import fly
 from jaxuav.host.compiled import CompileCache
-from jaxuav.host.session import run
+from jaxuav.host.session import train
 from jaxuav.policy import POLICY_FILE, Policy  # the final policy, beside a cell's record
 
 EVAL_SEED = 1000
@@ -104,13 +104,16 @@ def _train_and_evaluate(spec: dict, cell_dir: Path) -> dict:
         if diff:
             raise CellFailed(f"{run_dir}: an interrupted run with another config "
                              f"({'; '.join(diff[:5])}); remove it to redo the cell")
-    code = run(config, run_dir, resume=resume, progress=False, learning_curve=False,
-               cache=COMPILED)
-    if code != 0:
-        raise CellFailed(f"{run_dir}: training exited with code {code}; rerun to resume it")
+    trained = train(config, run_dir, resume=resume, progress=False, learning_curve=False,
+                    cache=COMPILED)
+    if trained.code != 0:
+        raise CellFailed(f"{run_dir}: training exited with code {trained.code}; rerun to "
+                         f"resume it")
     rows = rundir.read_metrics(run_dir / rundir.METRICS)
     summary = json.loads((run_dir / rundir.SUMMARY).read_text())
-    policy = Policy.load(run_dir)
+    # The state just checkpointed, from memory: the arrays Policy.load would read back.
+    policy = Policy.from_state(config, trained.algorithm, trained.state, trained.updates,
+                               run_dir)
     # The final policy outlives the run directory (its checkpoints need not be kept).
     policy.save(cell_dir / POLICY_FILE)
     return {

@@ -20,8 +20,10 @@ from __future__ import annotations
 import importlib.util
 import sys
 import time
+from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
+from typing import Any
 
 import jax
 
@@ -71,6 +73,23 @@ def run_training(config_path: str | None, overrides: list[str], out: str | None 
 def run(config: Config, run_dir: str | Path, resume: bool = False, progress: bool = True,
         max_updates: int | None = None, learning_curve: bool = True,
         cache: CompileCache | None = None) -> int:
+    """Train `config` in `run_dir` (see `train`); returns the exit code."""
+    return train(config, run_dir, resume, progress, max_updates, learning_curve, cache).code
+
+
+@dataclass(frozen=True)
+class Trained:
+    """What `train` leaves: its exit code, and the run's state after its last update done
+    (the very arrays of its last checkpoint when the code is 0), of every seed."""
+    code: int
+    state: Any
+    updates: int  # updates done
+    algorithm: Any  # the Algorithm that trained it (built from the config without its seed)
+
+
+def train(config: Config, run_dir: str | Path, resume: bool = False, progress: bool = True,
+          max_updates: int | None = None, learning_curve: bool = True,
+          cache: CompileCache | None = None) -> Trained:
     """Train `config` in `run_dir` to completion (or until interrupted, or until
     `max_updates` more updates are done, e.g. to fit a time slot: then it saves and exits 0).
     learning_curve=False leaves out learning_curve.png (a grid of many runs draws its own).
@@ -78,7 +97,7 @@ def run(config: Config, run_dir: str | Path, resume: bool = False, progress: boo
     own); default: the process's (a run resumed, or trained again with only its seed
     changed, in the same process reuses the programs instead of tracing them again).
 
-    Returns 0 when done or stopped as asked, 3 when training went non-finite, 4 when a
+    Its code is 0 when done or stopped as asked, 3 when training went non-finite, 4 when a
     checkpoint or metrics write failed, 130 when interrupted; raises ConfigError or
     CheckpointError (exit code 2 at the CLI) for input it cannot use. In every case the last
     checkpoint written is complete and `--resume` continues from it.
@@ -99,7 +118,7 @@ def run(config: Config, run_dir: str | Path, resume: bool = False, progress: boo
     elif code == 0:
         print(f"stopped after {session.done_updates}/{config.num_updates} updates as asked; "
               f"continue with:\n  python -m jaxuav.train --resume {session.run_dir}")
-    return code
+    return Trained(code, session.state, session.done_updates, session.algorithm)
 
 
 # The programs of the runs in this process that were given no cache of their own.

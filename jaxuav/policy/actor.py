@@ -127,6 +127,14 @@ class Policy:
         return cls.from_file(file)
 
     @classmethod
+    def from_state(cls, config: Config, algorithm, state, step: int,
+                   run_dir: Path | None = None, seed_index: int = 0) -> "Policy":
+        """Seed `seed_index` of a training state in memory (e.g. `host.session.train`'s):
+        the policy `load` would read from its checkpoint (config: the run's, seed included;
+        algorithm: the one that trained it)."""
+        return files.policy_of_state(cls, config, algorithm, state, step, run_dir, seed_index)
+
+    @classmethod
     def from_file(cls, path: str | Path) -> "Policy":
         """The policy `save` wrote to `path`."""
         return files.read_policy(cls, path)

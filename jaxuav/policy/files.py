@@ -1,4 +1,5 @@
-"""Where a policy comes from and goes to: a run directory's checkpoint, or one policy file.
+"""Where a policy comes from and goes to: a run directory's checkpoint, one policy file, or
+the training state a run has just left in memory.
 
 A policy file (`Policy.save`) is msgpack: the format name, the run's config, the actor's spec
 (`ActorSpec`), the checkpoint step and the actor's parameters. Files of the first format (no
@@ -126,6 +127,16 @@ def load_policy(cls, run_dir: str | Path, step: int | None = None, seed_index: i
     return cls(config, spec, actor, step, run_dir, seed_index)
 
 
+def policy_of_state(cls, config: Config, algorithm, state, step: int, run_dir: Path | None,
+                    seed_index: int = 0):
+    """`cls` (Policy) of seed `seed_index` from a training state in memory (seeds on axis 0)
+    that `algorithm` (trained with `config`) left after `step` updates: the policy that
+    `load_policy` reads back from the checkpoint of that state, without reading it."""
+    actor = jax.tree.map(lambda x: jnp.asarray(jax.device_get(x)[seed_index]),
+                         algorithm.actor_params(state))
+    return cls(config, algorithm.actor_spec(), actor, step, run_dir, seed_index)
+
+
 def _readable(read, step: int) -> bool:
     try:
         read(step)
@@ -134,5 +145,5 @@ def _readable(read, step: int) -> bool:
         return False
 
 
-__all__ = ["PolicyLoadError", "POLICY_FORMAT", "load_policy", "read_policy", "write_policy",
-           "derived_spec"]
+__all__ = ["PolicyLoadError", "POLICY_FORMAT", "load_policy", "policy_of_state", "read_policy",
+           "write_policy", "derived_spec"]

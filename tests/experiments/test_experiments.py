@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import jax
+import numpy as np
 import pytest
 
 from jaxuav import config as jconfig
@@ -16,6 +17,7 @@ from jaxuav.experiments.__main__ import main
 from jaxuav.experiments.cells import current_spec, num_agents, scene_overrides, train_cell
 from jaxuav.experiments.grid import Cell, GridError, Store, run_all
 from jaxuav.host.session import run
+from jaxuav.policy import Policy
 
 FIGURES = {"ctde-vs-independent": "ctde-vs-independent.png",
            "rnn-placement": "rnn-placement.png", "test-stage": "test-stage.png",
@@ -241,7 +243,14 @@ def test_an_interrupted_training_cell_resumes_from_its_checkpoint(tmp_path, caps
     assert updates == list(range(1, 9))
     assert len(record["result"]["curve"]["env_steps"]) == 8
     assert record["jax"] == jax.__version__  # results are labelled with the release
-    assert (tmp_path / "cells" / cell.name / "policy.msgpack").exists()
+    # The cell's policy is taken from the trained state in memory: the very policy that its
+    # last checkpoint gives back.
+    saved = Policy.from_file(tmp_path / "cells" / cell.name / "policy.msgpack")
+    loaded = Policy.load(run_dir)
+    assert (saved.config, saved.spec, saved.step) == (loaded.config, loaded.spec, 8)
+    assert jax.tree.structure(saved.params) == jax.tree.structure(loaded.params)
+    for a, b in zip(jax.tree.leaves(saved.params), jax.tree.leaves(loaded.params)):
+        np.testing.assert_array_equal(a, b)
     # A record written before a config key existed is that key at its default, not foreign.
     path = tmp_path / "cells" / cell.name / "cell.json"
     old = json.loads(path.read_text())
