@@ -22,6 +22,7 @@ meaningless (the first example may include a compile) and are disabled.
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 import json
 import os
@@ -102,21 +103,54 @@ def final_arrays(run_dir: Path, step: int) -> dict[str, np.ndarray]:
 
 def fresh_state(trainer, seed: int = 0):
     """trainer.init of one seed, compiled as training compiles it: one program (run eagerly,
-    its hundreds of ops would each be compiled on their own, several seconds a process)."""
+    its hundreds of ops would each be compiled on their own, several seconds a process),
+    through the program store (`stored`)."""
     import jax
 
-    return jax.jit(trainer.init)(jax.random.key(seed))
+    return stored(trainer, "init", _init, jax.random.key_data(jax.random.key(seed)))
+
+
+def updates(trainer, state, num_updates: int):
+    """(state, metrics stacked over updates) after `num_updates` updates of `trainer` from
+    `state`, in one program through the program store (`stored`)."""
+    return stored(trainer, f"run {num_updates}", functools.partial(_run, num_updates=num_updates),
+                  state)
 
 
 def train_in_one_program(config, seed: int = 0):
     """(final RunnerState, metrics stacked over updates) of one seed, trained in one call."""
-    import jax
-
     from jaxuav.mappo.trainer import Trainer
 
     trainer = Trainer(config)
-    return jax.jit(trainer.run, static_argnums=1)(fresh_state(trainer, seed),
-                                                  config.num_updates)
+    return updates(trainer, fresh_state(trainer, seed), config.num_updates)
+
+
+def stored(trainer, name: str, fn, *args):
+    """fn(trainer, *args) in one program, through the program store as a run's programs are
+    (`jaxuav.host.compiled.compile_traced`): a later run of the suite reads it back instead
+    of tracing and lowering it again (seconds a program). The trainer's env params are the
+    program's inputs, as in a run. The key: the trainer's config (seed included), env and
+    params types, `name` (what fn computes) and, beside jaxuav's, this file's source (fn is
+    one of its functions)."""
+    from jaxuav.host.compiled import program_identity, with_env_params
+    from jaxuav.program_store import compile_program
+
+    params = trainer.env_params
+    identity = program_identity(trainer, ["tests", name, trainer.config.seed])
+    program = compile_program(lambda p, *a: fn(with_env_params(trainer, p), *a), (params, *args),
+                              identity if " at 0x" not in identity else None,
+                              owners=(type(trainer), type(trainer.raw_env), Result))
+    return program(params, *args)
+
+
+def _init(trainer, raw_key):
+    import jax
+
+    return trainer.init(jax.random.wrap_key_data(raw_key))
+
+
+def _run(trainer, state, num_updates: int):
+    return trainer.run(state, num_updates)
 
 
 class Result:

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from conftest import CONFIGS, fresh_state
+from conftest import CONFIGS, fresh_state, updates
 from jaxuav.algorithms import make_algorithm
 from jaxuav.config import ConfigError, load
 from jaxuav.env import MultiAgentEnv
@@ -46,7 +46,7 @@ def test_ppo_ratio_is_one_on_first_minibatch_across_episode_boundaries(cell, rnn
     config = smoke(f"cell={cell}", f"rnn={rnn}", "env.max_steps=15", "total_timesteps=512",
                    f"chunk_length={chunk}", *extra)
     trainer = Trainer(config)
-    state, metrics = jax.jit(trainer.run, static_argnums=1)(fresh_state(trainer), 2)
+    state, metrics = updates(trainer, fresh_state(trainer), 2)
     assert float(metrics["episodes"].min()) >= 4  # boundaries really are inside the rollouts
     np.testing.assert_array_less(np.asarray(metrics["first_ratio_deviation"]), 1e-5)
     # ...and training then moves the policy (so the check above is not vacuous).
@@ -100,7 +100,7 @@ def test_feed_forward_networks_without_a_middle_layer():
     JaxMARL's feed-forward MAPPO), and it trains; a recurrent layer of width 0 is refused."""
     config = smoke("rnn=none", "rnn_size=0", "fc_size=24")
     trainer = Trainer(config)
-    state, metrics = jax.jit(make_train(config))(jax.random.key(0))
+    state, metrics = updates(trainer, fresh_state(trainer), config.num_updates)
     kernels = [leaf.shape for path, leaf in jax.tree_util.tree_leaves_with_path(
         state.params) if "kernel" in jax.tree_util.keystr(path)]
     obs, critic = trainer.raw_env.obs_size, trainer.critic_size
