@@ -67,6 +67,9 @@ class RendezvousEnv:
     def __hash__(self):
         return hash((type(self).__name__, self.num_agents))
 
+    def __repr__(self) -> str:  # every static size: what its programs are traced from
+        return f"RendezvousEnv(num_agents={self.num_agents})"
+
     @property
     def default_params(self) -> RendezvousParams:
         return RendezvousParams()

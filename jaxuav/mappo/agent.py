@@ -12,12 +12,12 @@ from __future__ import annotations
 
 from typing import Any, NamedTuple
 
-import distrax
 import jax
 import jax.numpy as jnp
 
 from jaxuav.config import NetworkConfig
 from jaxuav.networks import Actor, ActorSpec, Critic, initial_hidden
+from jaxuav.networks.actor_critic import normal
 from jaxuav.networks.recurrent import hidden_width
 
 
@@ -80,10 +80,8 @@ class Agent(NamedTuple):
         return v.reshape(t, e, k, *v.shape[2:]), hidden
 
 
-def _reshape_dist(dist: Any, lead: tuple) -> distrax.MultivariateNormalDiag:
-    mean = dist.loc.reshape(*lead, -1)
-    scale = dist.scale_diag.reshape(*lead, -1)
-    return distrax.MultivariateNormalDiag(mean, scale)
+def _reshape_dist(dist: Any, lead: tuple) -> Any:
+    return normal(dist.loc.reshape(*lead, -1), dist.scale_diag.reshape(*lead, -1))
 
 
 def _cells(network: NetworkConfig) -> tuple[str | None, str | None]:

@@ -5,15 +5,17 @@ Both take sequences: inputs (T, B, D) with reset flags (T, B), and a hidden stat
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
-import distrax
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
 from jaxuav.networks.init import orthogonal
 from jaxuav.networks.recurrent import Hidden, RecurrentCore, stack_frames
+
+if TYPE_CHECKING:
+    import distrax
 
 _ACTIVATIONS = {"relu": nn.relu, "tanh": nn.tanh}
 
@@ -74,7 +76,16 @@ class Actor(nn.Module):
         mean = dense(self.action_size, orthogonal(0.01), x)
         log_std = self.param("log_std", nn.initializers.constant(self.init_log_std),
                              (self.action_size,))
-        return distrax.MultivariateNormalDiag(mean, jnp.exp(log_std) * jnp.ones_like(mean)), hidden
+        return normal(mean, jnp.exp(log_std) * jnp.ones_like(mean)), hidden
+
+
+def normal(mean: jax.Array, scale: jax.Array) -> "distrax.MultivariateNormalDiag":
+    """The diagonal Gaussian of `mean` and `scale` (..., A). distrax is imported here, when a
+    policy is traced, not with the package: it is a third of the package's import time (1.1 s
+    of 3), and a process that reads its programs from the store never traces one."""
+    import distrax
+
+    return distrax.MultivariateNormalDiag(mean, scale)
 
 
 class Critic(nn.Module):
