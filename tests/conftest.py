@@ -143,6 +143,48 @@ def stored(trainer, name: str, fn, *args):
     return program(params, *args)
 
 
+_STORED_JITS: dict = {}  # this process's programs of `stored_jit`, by key
+
+
+def stored_jit(fn, static_argnums: tuple[int, ...] = (), name: str = ""):
+    """jax.jit(fn) for a test's own program, through the program store: a later run of the
+    suite reads it back instead of tracing and lowering it (a second or more a program).
+
+    Keyed on fn's place in its file (for a bound method, its object's repr, such as an env's),
+    the repr of the static arguments, the types of the others, `name`, and the source of
+    jaxuav, of this file and of fn's file (so its module constants are covered). A closure
+    needs `name` to say what it closes over; a function whose key would hold an address
+    (an object without a repr of its own) is compiled in the process only."""
+    import hashlib
+
+    import jax
+
+    from jaxuav.program_store import compile_program
+
+    func = getattr(fn, "__func__", fn)
+    code = func.__code__
+    where = Path(code.co_filename)
+    place = [where.name, hashlib.sha256(where.read_bytes()).hexdigest(), code.co_name,
+             code.co_firstlineno, repr(getattr(fn, "__self__", None)), name]
+    storable = " at 0x" not in repr(place) and (func.__closure__ is None or bool(name))
+
+    def call(*args):
+        static = {i: args[i] for i in static_argnums}
+        dynamic = [a for i, a in enumerate(args) if i not in static]
+        leaves, tree = jax.tree.flatten(dynamic)
+        key = repr([place, repr(static), str(tree), [str(jax.typeof(x)) for x in leaves]])
+        if key not in _STORED_JITS:
+            def traced(*values):
+                it = iter(values)
+                return fn(*[static[i] if i in static else next(it) for i in range(len(args))])
+
+            identity = key if storable and " at 0x" not in key else None
+            _STORED_JITS[key] = compile_program(traced, dynamic, identity, owners=(Result,))
+        return _STORED_JITS[key](*dynamic)
+
+    return call
+
+
 def _init(trainer, raw_key):
     import jax
 

@@ -11,6 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from conftest import stored_jit
 from jaxuav import registry
 from jaxuav.envs.uav import UAVEnv
 from jaxuav.envs.uav.envelope import GRAVITY, EnvelopeUAVEnv
@@ -22,21 +23,23 @@ TOL = 1e-4  # m/s^2: float32 slack
 def rollout(env, params, key, steps=60):
     """(positions (T, N, 3), rewards (T, N), achieved accelerations or None) of random
     actions."""
+    return jax.device_get(_ROLLOUT(env, params, key, steps))
 
-    @jax.jit
-    def run(key):
-        _, state = env.reset(key, params)
 
-        def body(state, k):
-            k_a, k_s = jax.random.split(k)
-            action = jax.random.uniform(k_a, (N, 3), minval=-1.5, maxval=1.5)
-            _, state, reward, _, _ = env.step(k_s, state, action, params)
-            return state, (state.pos, reward, state.vehicle.accel
-                           if state.vehicle is not None else jnp.zeros(()))
+def _random_rollout(env, params, key, steps):
+    _, state = env.reset(key, params)
 
-        return jax.lax.scan(body, state, jax.random.split(key, steps))[1]
+    def body(state, k):
+        k_a, k_s = jax.random.split(k)
+        action = jax.random.uniform(k_a, (N, 3), minval=-1.5, maxval=1.5)
+        _, state, reward, _, _ = env.step(k_s, state, action, params)
+        return state, (state.pos, reward, state.vehicle.accel
+                       if state.vehicle is not None else jnp.zeros(()))
 
-    return jax.device_get(run(key))
+    return jax.lax.scan(body, state, jax.random.split(key, steps))[1]
+
+
+_ROLLOUT = stored_jit(_random_rollout, static_argnums=(0, 3))
 
 
 def test_with_every_option_off_it_is_the_point_mass_bit_for_bit():
@@ -69,12 +72,13 @@ def test_the_lag_is_first_order_with_the_drawn_response_time(x500):
     env, params = x500
     params = params.replace(response_time=(0.25, 0.25), thrust_gain=(1.0, 1.0),
                             drag=(0.0, 0.0), wind_speed=(0.0, 0.0))
-    _, state = env.reset(jax.random.key(1), params)
+    _, state = stored_jit(env.reset)(jax.random.key(1), params)
     command = jnp.tile(jnp.array([[0.5, 0.0, 0.0]]), (env.num_uavs, 1))  # 2 m/s^2 along x
-    _, state, *_ = env.step(jax.random.key(2), state, command, params)
+    step = stored_jit(env.step)
+    _, state, *_ = step(jax.random.key(2), state, command, params)
     expected = 2.0 * (1 - np.exp(-params.dt / 0.25))
     np.testing.assert_allclose(np.asarray(state.vehicle.accel[:, 0]), expected, rtol=1e-5)
-    _, state, *_ = env.step(jax.random.key(3), state, command, params)
+    _, state, *_ = step(jax.random.key(3), state, command, params)
     np.testing.assert_allclose(np.asarray(state.vehicle.accel[:, 0]),
                                2.0 * (1 - np.exp(-2 * params.dt / 0.25)), rtol=1e-5)
 

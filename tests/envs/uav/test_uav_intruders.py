@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from conftest import stored_jit
 from jaxuav import registry
 from jaxuav.baselines import reference_action
 from jaxuav.envs.uav import UAVEnv
@@ -16,7 +17,7 @@ from jaxuav.envs.uav.safety import Shielded
 ENV = UAVEnv(num_uavs=2, num_obstacles=1, grid_size=10, num_intruders=1)
 PARAMS = ENV.default_params.replace(max_steps=120)
 PARKED = [195.0, 5.0, 1.0, 1.0]  # the one building: a tiny cylinder in a far corner
-STEP = jax.jit(ENV.step)
+STEP = stored_jit(ENV.step)
 
 
 def scene(pos, vel, intruder, intruder_vel):
@@ -39,7 +40,7 @@ def test_intruders_move_at_constant_velocity_and_bounce_within_their_band():
     # Crossing: within 30 degrees of the y axis.
     crossing = np.abs(np.asarray(state.intruder_vel)[:, 1])
     assert np.all(crossing >= speed * np.cos(np.deg2rad(30)) - 1e-4)
-    step = jax.jit(env.step)
+    step = stored_jit(env.step)
     hold = jnp.zeros((env.num_uavs, 3))
     xs, vs, buildings = [], [], []
     for t in range(300):
@@ -113,8 +114,8 @@ def _fly(env, state, action, steps):
     return crashed[-1], jnp.min(gap)
 
 
-FLY = {False: jax.jit(lambda s, a, n: _fly(ENV, s, a, n), static_argnums=2),
-       True: jax.jit(lambda s, a, n: _fly(Shielded(ENV), s, a, n), static_argnums=2)}
+FLY = {False: stored_jit(lambda s, a, n: _fly(ENV, s, a, n), static_argnums=(2,)),
+       True: stored_jit(lambda s, a, n: _fly(Shielded(ENV), s, a, n), static_argnums=(2,))}
 
 
 @pytest.mark.parametrize("speed", [4.0, 8.0])

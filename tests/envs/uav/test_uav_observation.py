@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-
+from conftest import stored_jit
 from jaxuav.envs.uav import UAVEnv
 from jaxuav.envs.uav.obs_layout import NeighbourSlot, ObsBlocks, ObsLayout, ObstacleSlot
 
@@ -223,9 +223,9 @@ def test_obstacle_visibility(J, scene, params, env):
 def test_unusual_shapes_work(shape):
     env = UAVEnv(**shape)
     p = env.default_params
-    obs, s = jax.jit(env.reset)(jax.random.PRNGKey(0), p)
+    obs, s = stored_jit(env.reset)(jax.random.PRNGKey(0), p)
     a = jnp.ones((env.num_uavs, 3))
-    obs, s, r, d, info = jax.jit(env.step)(jax.random.PRNGKey(1), s, a, p)
+    obs, s, r, d, info = stored_jit(env.step)(jax.random.PRNGKey(1), s, a, p)
     assert obs.shape == (env.num_uavs, env.obs_size)
     assert np.all(np.isfinite(np.asarray(obs))) and np.all(np.isfinite(np.asarray(r)))
     assert env.global_state(s, p).shape == (env.num_uavs, env.global_state_size)
