@@ -167,20 +167,25 @@ def stored_jit(fn, static_argnums: tuple[int, ...] = (), name: str = ""):
     place = [where.name, hashlib.sha256(where.read_bytes()).hexdigest(), code.co_name,
              code.co_firstlineno, repr(getattr(fn, "__self__", None)), name]
     storable = " at 0x" not in repr(place) and (func.__closure__ is None or bool(name))
+    # Programs of a key that does not say all fn traces (an unnamed closure) are this
+    # wrapper's alone: another closure at the same place may close over other values.
+    own: dict = {}
 
     def call(*args):
         static = {i: args[i] for i in static_argnums}
         dynamic = [a for i, a in enumerate(args) if i not in static]
         leaves, tree = jax.tree.flatten(dynamic)
         key = repr([place, repr(static), str(tree), [str(jax.typeof(x)) for x in leaves]])
-        if key not in _STORED_JITS:
-            def traced(*values):
-                it = iter(values)
-                return fn(*[static[i] if i in static else next(it) for i in range(len(args))])
 
-            identity = key if storable and " at 0x" not in key else None
-            _STORED_JITS[key] = compile_program(traced, dynamic, identity, owners=(Result,))
-        return _STORED_JITS[key](*dynamic)
+        def traced(*values):
+            it = iter(values)
+            return fn(*[static[i] if i in static else next(it) for i in range(len(args))])
+
+        identity = key if storable and " at 0x" not in key else None
+        programs = _STORED_JITS if identity is not None else own
+        if key not in programs:
+            programs[key] = compile_program(traced, dynamic, identity, owners=(Result,))
+        return programs[key](*dynamic)
 
     return call
 
