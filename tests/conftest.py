@@ -154,7 +154,10 @@ def stored_jit(fn, static_argnums: tuple[int, ...] = (), name: str = ""):
     the repr of the static arguments, the types of the others, `name`, and the source of
     jaxuav, of this file and of fn's file (so its module constants are covered). A closure
     needs `name` to say what it closes over; a function whose key would hold an address
-    (an object without a repr of its own) is compiled in the process only."""
+    (an object without a repr of its own) is compiled in the process only.
+
+    `call.keys` holds the keys this wrapper was called with: a new one wherever jax.jit would
+    trace again (other static arguments, tree structure, shapes or dtypes)."""
     import hashlib
 
     import jax
@@ -170,12 +173,14 @@ def stored_jit(fn, static_argnums: tuple[int, ...] = (), name: str = ""):
     # Programs of a key that does not say all fn traces (an unnamed closure) are this
     # wrapper's alone: another closure at the same place may close over other values.
     own: dict = {}
+    keys: set = set()
 
     def call(*args):
         static = {i: args[i] for i in static_argnums}
         dynamic = [a for i, a in enumerate(args) if i not in static]
         leaves, tree = jax.tree.flatten(dynamic)
         key = repr([place, repr(static), str(tree), [str(jax.typeof(x)) for x in leaves]])
+        keys.add(key)
 
         def traced(*values):
             it = iter(values)
@@ -187,6 +192,7 @@ def stored_jit(fn, static_argnums: tuple[int, ...] = (), name: str = ""):
             programs[key] = compile_program(traced, dynamic, identity, owners=(Result,))
         return programs[key](*dynamic)
 
+    call.keys = keys
     return call
 
 

@@ -45,6 +45,9 @@ def problems(c: Config, env_ok: bool = True) -> list[str]:
          f"objective_scale: \"{c.objective_scale}\" scales each reward component's "
          f"advantage, which needs the vector critic (weights = \"conditioned\" or "
          f"value_head = \"vector\")")
+    need(c.network.conditioning == "input" or c.weights == "conditioned",
+         f"conditioning: \"{c.network.conditioning}\" is how a weight-conditioned network "
+         f"reads ω; it needs weights = \"conditioned\", got weights = \"{c.weights}\"")
     need(c.chunk_length >= 0, f"chunk_length: must be >= 0 (0: the whole rollout), "
                               f"got {c.chunk_length}")
     need(c.network.frames >= 1, f"frames: must be >= 1 (1: no frame stacking), got "

@@ -51,6 +51,9 @@ class NetworkConfig:
     frames: int = 1  # frame stacking: actor and critic read their last `frames` inputs
     #   (zeros before an episode's first step); > 1 needs rnn = "none" (memory without a
     #   recurrent layer, the usual baseline for one)
+    # How weight-conditioned networks read ω: input: as more input entries; film: also as a
+    #   scale and shift of each FC layer's features (`jaxuav.networks.actor_critic.Torso`)
+    conditioning: Literal["input", "film"] = "input"
 
 
 @dataclass(frozen=True)

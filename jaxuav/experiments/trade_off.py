@@ -78,6 +78,10 @@ class TradeOff(Experiment):
     # What it trains (the module's constants; a variant of the experiment changes these).
     front, corners, discounted, methods, check = FRONT, CORNERS, DISCOUNTED, METHODS, CHECK
     quick_methods = QUICK_METHODS
+    # Methods that differ from another in one thing, compared with it seed by seed:
+    # {what differs: (method, the method it changes)}.
+    ablations = {"ω as relative importance (objective_scale = batch)":
+                 ("ω as relative importance", "uniform ω")}
     objectives: list[str] = []  # env overrides of every cell: how the objectives are defined
 
     def fixed_groups(self, ctx: Context) -> dict[tuple, list]:
@@ -139,7 +143,12 @@ class TradeOff(Experiment):
         checks = {label(w): _check(records, fixed.get((w, ""), []), cell)
                   for w, cell in self.check_cells(ctx).items()}
         self._figures(ctx, records, fixed, methods)
+        ablations = {what: self.ablation(ctx, records, methods[a], methods[b])
+                     for what, (a, b) in self.ablations.items()
+                     if a in methods and b in methods}
         md = [self._front_md(ctx, rows, safe), "", self._methods_md(per_method), "",
+              *[_ablation_md(what, *self.ablations[what], d) for what, d in ablations.items()
+                if d],
               "Check, seed 0: the figures at the experiment's steps and at twice them "
               "(return, coverage, crashed)\n", "| ω | 1x | 2x |", "|---|---|---|"]
         md += [f"| {w} | {c['1x']} | {c['2x']} |" for w, c in checks.items()]
@@ -147,9 +156,31 @@ class TradeOff(Experiment):
         if gone:
             md += ["", f"Missing cells ({len(gone)}): {', '.join(gone)}"]
         data = {"front": {f"{label(w)} {v}".strip(): r for (w, v), r in rows.items()},
-                "safe_reach": safe, "methods": per_method, "check_2x": checks, "missing": gone,
+                "safe_reach": safe, "methods": per_method, "ablations": ablations,
+                "check_2x": checks, "missing": gone,
                 "figures": ["trade-off-curves.png", "trade-off-behaviour.png"]}
         return "\n".join(md), data
+
+    def ablation(self, ctx, records, group, other) -> dict:
+        """group's flights minus other's at every EVAL ω, paired by seed (the seeds both
+        have), bare and through the filter: {ω: {"<how> <what>": mean and interval}}; {} with
+        fewer than 2 such seeds."""
+        def points(cell, shielded):
+            f = self.fronts(ctx, cell, shielded)
+            return records[f.name]["result"]["points"] if f.name in records else None
+
+        out = {}
+        for how, shielded in (("bare", False), ("filtered", True)):
+            pairs = [(a, b) for ca, cb in zip(group, other)
+                     if (a := points(ca, shielded)) and (b := points(cb, shielded))]
+            if len(pairs) < 2:
+                return {}
+            for i, w in enumerate(EVAL):
+                for what in ("return", "coverage", "crash_rate"):
+                    d = paired(*zip(*[(a[i][what]["mean"], b[i][what]["mean"])
+                                      for a, b in pairs]))
+                    out.setdefault(label(w), {})[f"{how} {what}"] = {**d, "seeds": len(pairs)}
+        return out
 
     def method_result(self, ctx, records, method, group, fixed, safe) -> dict:
         """One method's flights at EVAL (bare and filtered, per seed) and its goals."""
@@ -329,6 +360,19 @@ def _behaviour(summaries: list[dict]) -> dict:
     return out
 
 
+def _ablation_md(what: str, method: str, other: str, diff: dict) -> str:
+    seeds = next(iter(diff.values()))["bare return"]["seeds"]
+    cols = [("bare return", "+.3f"), ("filtered return", "+.3f"), ("bare coverage", "+.1%"),
+            ("filtered coverage", "+.1%"), ("bare crash_rate", "+.2%")]
+    md = [f"{what}: \"{method}\" minus \"{other}\" at each ω, paired by seed ({seeds} "
+          "seeds), mean and 95% t-interval\n",
+          "| ω | return, bare | return, through the filter | coverage, bare | coverage, "
+          "through the filter | crashed, bare |", "|---" * 6 + "|"]
+    md += [f"| {w} | " + " | ".join(rp.fmt(d[k], spec) for k, spec in cols) + " |"
+           for w, d in diff.items()]
+    return "\n".join(md) + "\n"
+
+
 def _safe_reach(rows: dict) -> dict:
     """The coverage range and the fastest time to target of the safe fixed flights."""
     members, coverage, times = [], [], []
@@ -395,7 +439,10 @@ class TradeOffProgressInTime(TradeOff):
     # at safety only, the fastest line at time first), which uniform ω seldom draws: the
     # fourth draws ω near the corners (Dirichlet 0.3), and the fifth also trains through
     # the filter, as the fixed policies without safety weight that reach those ends were.
-    # (Listed, and trained seed by seed, from the one that followed ω furthest.)
+    # (Listed, and trained seed by seed, from the one that followed ω furthest.) Over three
+    # seeds none of them learnt both ends (hover, survey), which one network reading ω as
+    # three inputs among a hundred may find hard to tell apart: the last method is the
+    # corner-drawn one with ω also scaling and shifting every FC layer's features (FiLM).
     methods = {"ω near the corners as relative importance, 4x steps, filter in training": [
                    *METHODS["ω near the corners"], "objective_scale=batch",
                    "total_timesteps=4000000", "shield=train"],
@@ -404,7 +451,12 @@ class TradeOffProgressInTime(TradeOff):
                    "total_timesteps=4000000"],
                "ω as relative importance, 4x steps": [*METHODS["ω as relative importance"],
                                                         "total_timesteps=4000000"],
-               **{m: METHODS[m] for m in QUICK_METHODS}}
+               **{m: METHODS[m] for m in QUICK_METHODS},
+               "ω near the corners as relative importance through FiLM, 4x steps": [
+                   *METHODS["ω near the corners"], "objective_scale=batch",
+                   "total_timesteps=4000000", "conditioning=film"]}
+    ablations = {**TradeOff.ablations, "ω through FiLM (conditioning = film)": ("ω near the corners as relative importance through FiLM, 4x steps",
+                          "ω near the corners as relative importance, 4x steps")}
     quick_methods = QUICK_METHODS[1:]  # --quick: the code paths are the trade-off's own
     check = CHECK[:1]
     objectives = ["env.progress_in_time=true"]

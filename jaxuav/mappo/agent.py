@@ -99,17 +99,20 @@ def actor_spec(network: NetworkConfig, obs_size: int, action_size: int, num_weig
     return ActorSpec(obs_size=obs_size, action_size=action_size, cell=_cells(network)[0],
                      fc_size=network.fc_size, rnn_size=network.rnn_size,
                      activation=network.activation, init_log_std=network.init_log_std,
-                     num_weights=num_weights, frames=network.frames)
+                     num_weights=num_weights, frames=network.frames,
+                     conditioning=network.conditioning)
 
 
 def make_agent(network: NetworkConfig, num_agents: int, action_size: int, obs_size: int,
-               critic_size: int, num_values: int = 0) -> Agent:
+               critic_size: int, num_values: int = 0, num_weights: int = 0) -> Agent:
     """The networks of `network` for an env with `num_agents` agents of `action_size` actions,
     actor inputs of obs_size and critic inputs of critic_size numbers; num_values: 0 for a
-    scalar critic, else one value per reward component."""
+    scalar critic, else one value per reward component; num_weights: the entries of ω at the
+    end of both inputs (weight-conditioned), else 0."""
     actor_cell, critic_cell = _cells(network)
     common = dict(fc_size=network.fc_size, rnn_size=network.rnn_size,
-                  activation=network.activation)
+                  activation=network.activation, num_weights=num_weights,
+                  conditioning=network.conditioning)
     return Agent(
         actor=Actor(action_size=action_size, cell=actor_cell,
                     init_log_std=network.init_log_std, **common),

@@ -90,10 +90,11 @@ class Trainer:
         num_rewards = len(env.reward_components)
         self.critic_size = (env.global_state_size if config.network.critic == "centralised"
                             else env.obs_size)
+        self.num_weights = num_rewards if config.weights == "conditioned" else 0
         self.agent: Agent = make_agent(config.network, env.num_agents, env.action_size,
                                        env.obs_size, self.critic_size,
-                                       num_rewards if config.vector_critic else 0)
-        self.num_weights = num_rewards if config.weights == "conditioned" else 0
+                                       num_rewards if config.vector_critic else 0,
+                                       self.num_weights)
         self.optimizer = make_optimizer(config)
 
     def actor_spec(self) -> ActorSpec:

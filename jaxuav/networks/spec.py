@@ -25,11 +25,13 @@ class ActorSpec:
     init_log_std: float = -0.5
     num_weights: int = 0
     frames: int = 1  # inputs the "stack" cell reads (the current one and frames - 1 before)
+    conditioning: str = "input"  # how a conditioned actor reads ω: "input" or "film" (`Torso`)
 
     def build(self) -> Actor:
         return Actor(action_size=self.action_size, fc_size=self.fc_size,
                      rnn_size=self.rnn_size, cell=self.cell, activation=self.activation,
-                     init_log_std=self.init_log_std)
+                     init_log_std=self.init_log_std, num_weights=self.num_weights,
+                     conditioning=self.conditioning)
 
     def initial_hidden(self, rows: int) -> tuple:
         """The hidden state at an episode start, one row per agent."""

@@ -163,6 +163,55 @@ def test_fixed_weights_vector_critic_equals_scalar_critic_on_the_actor(vector_ro
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-6)
 
 
+# ------------------------------------------------------------- ω through FiLM (conditioning)
+def test_film_starts_as_the_input_network_and_learns_through_its_own_layers(tmp_path):
+    film_config = smoke("weights=conditioned", "conditioning=film")
+    film, plain = Trainer(film_config), Trainer(smoke("weights=conditioned"))
+    p_film, p_plain = fresh_state(film).params, fresh_state(plain).params
+    for net in ("actor", "critic"):
+        torso = p_film[net]["params"]["Torso_0"]
+        films = {k: v for k, v in torso.items() if k.startswith("FiLM_")}
+        assert len(films) == 2  # one per FC layer around the recurrent one
+        assert all(not np.any(x) for x in jax.tree.leaves(films))  # scale and shift start at 0
+        rest = {k: v for k, v in torso.items() if not k.startswith("FiLM_")}
+        for a, b in zip(jax.tree.leaves(rest), jax.tree.leaves(p_plain[net]["params"]["Torso_0"])):
+            np.testing.assert_array_equal(a, b)  # every other parameter as without FiLM
+
+    spec = film.actor_spec()
+    assert spec.conditioning == "film" and spec.num_weights == 3
+    actor = spec.build()
+    n, width = 4, spec.obs_size
+    obs = jax.random.normal(jax.random.key(2), (1, n, width))
+    hidden, resets = spec.initial_hidden(n), jnp.ones((1, n), bool)
+
+    def mean(params, w):
+        x = jnp.concatenate([obs, jnp.broadcast_to(jnp.asarray(w, jnp.float32), (1, n, 3))], -1)
+        return actor.apply(params, hidden, x, resets)[0].loc
+
+    grads = jax.grad(lambda p: jnp.sum(mean(p, [0.2, 0.3, 0.5]) ** 2))(p_film["actor"])
+    film_grads = [g for k, g in grads["params"]["Torso_0"].items() if k.startswith("FiLM_")]
+    assert all(np.any(x) for x in jax.tree.leaves(film_grads))  # they learn from the start
+
+    # With ω's input rows zeroed, ω acts through FiLM alone: the action changes with ω only
+    # once the FiLM layers are not zero.
+    params = jax.tree.map(lambda x: x, p_film["actor"])
+    torso = params["params"]["Torso_0"]
+    torso["Dense_0"]["kernel"] = torso["Dense_0"]["kernel"].at[-3:].set(0.0)
+    assert np.allclose(mean(params, [1, 0, 0]), mean(params, [0, 0, 1]))
+    for k in [k for k in torso if k.startswith("FiLM_")]:
+        torso[k]["kernel"] = jax.random.normal(jax.random.key(3), torso[k]["kernel"].shape)
+    assert not np.allclose(mean(params, [1, 0, 0]), mean(params, [0, 0, 1]), atol=1e-4)
+
+    policy = Policy(film_config, spec, params)  # a policy file keeps how ω is read
+    policy.save(tmp_path / "film.policy")
+    again = Policy.from_file(tmp_path / "film.policy")
+    assert again.spec == spec
+    h, starts = policy.init_hidden(n), jnp.ones(n, bool)
+    np.testing.assert_array_equal(
+        policy.act(obs[0], h, starts, weights=[0, 0, 1])[0],
+        again.act(obs[0], h, starts, weights=[0, 0, 1])[0])
+
+
 # ------------------------------------------------------------------ conditioned training
 @pytest.fixture(scope="module")
 def conditioned_run(tmp_path_factory):
@@ -293,4 +342,6 @@ def test_weight_config_keys_are_checked_before_compiling():
     with pytest.raises(ConfigError, match="0 <= low <= high"):
         smoke("weights=conditioned", "weights_distribution=box", "weights_low=[0.5, 0, 0]",
               "weights_high=[0.1, 1, 1]")
+    with pytest.raises(ConfigError, match="conditioning: \"film\" .* needs weights = "):
+        smoke("conditioning=film")
     assert smoke().weights == "fixed" and not smoke().vector_critic  # the default is today's

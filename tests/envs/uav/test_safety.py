@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from conftest import CONFIGS
+from conftest import CONFIGS, stored_jit
 from jaxuav.baselines import random_policy
 from jaxuav.config import ConfigError, load
 from jaxuav.envs.uav import UAVEnv
@@ -20,10 +20,13 @@ FAR = jnp.array([[195.0, 5.0, 1.0, 1.0]])  # a tiny obstacle in a far corner: ou
 
 def scene(pos, vel, obstacles=FAR, target=((190.0, 100.0, 20.0), (190.0, 120.0, 20.0))):
     """A UAVEnv state of two UAVs at pos (2, 3) m with vel (2, 3) m/s."""
-    _, state = ENV.reset(jax.random.key(0), PARAMS)
+    _, state = _RESET(jax.random.key(0), PARAMS)
     return state.replace(pos=jnp.asarray(pos, jnp.float32), vel=jnp.asarray(vel, jnp.float32),
                          target=jnp.asarray(target, jnp.float32),
                          obstacles=jnp.asarray(obstacles, jnp.float32))
+
+
+_RESET = stored_jit(ENV.reset)
 
 
 def fly(env, state, action, steps=120):
@@ -58,8 +61,8 @@ CASES = {
 }
 
 
-FLY_PLAIN = jax.jit(lambda s, a: fly(ENV, s, a))
-FLY_SHIELDED = jax.jit(lambda s, a: fly(Shielded(ENV), s, a))
+FLY_PLAIN = stored_jit(lambda s, a: fly(ENV, s, a))
+FLY_SHIELDED = stored_jit(lambda s, a: fly(Shielded(ENV), s, a))
 
 
 @pytest.mark.parametrize("case", CASES)

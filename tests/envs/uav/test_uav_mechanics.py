@@ -345,7 +345,7 @@ def test_weighted_reward_and_changing_weights_does_not_retrace(J, scene, params,
     s = scene(pos={0: [105, 105, 12], 1: [111, 105, 13], 2: [60, 20, 1], 3: [20, 60, 1]},
               vel={0: [2, 0, 0]}, covered=False)
     do_step(J, s, params)  # warm up (compiles at most once)
-    traces = J.counts["step"]
+    programs = set(J.step.keys)
     rewards = []
     for w in ([1.0, 1.0, 1.0], [0.0, 0.0, 1.0], [2.0, -1.0, 0.5], [0.0, 0.0, 0.0], [10, 3, 100]):
         out = do_step(J, s, params.replace(reward_weights=jnp.asarray(w, jnp.float32)))
@@ -354,7 +354,7 @@ def test_weighted_reward_and_changing_weights_does_not_retrace(J, scene, params,
         np.testing.assert_allclose(out.reward, np.full(N, comps[0] @ np.asarray(w)), rtol=1e-5,
                                    atol=1e-8)
         rewards.append(out.reward[0])
-    assert J.counts["step"] == traces, "changing reward_weights retraced step"
+    assert J.step.keys == programs, "changing reward_weights retraced step"
     assert len(set(np.round(rewards, 7))) == 5
     # The components themselves follow the documented formulas.
     p0, p1 = np.asarray(s.pos, float), out.s.pos.astype(float)
@@ -374,9 +374,9 @@ def test_progress_in_time_moves_the_progress_term_and_keeps_the_default_sum(J, s
     and the same compiled step serves both (it is data)."""
     s = scene(pos={0: [105, 105, 12], 1: [111, 105, 13]}, vel={0: [2, 0, 0], 1: [0, 3, 1]})
     before = do_step(J, s, params)
-    traces = J.counts["step"]
+    programs = set(J.step.keys)
     after = do_step(J, s, params.replace(progress_in_time=True))
-    assert J.counts["step"] == traces, "progress_in_time retraced step"
+    assert J.step.keys == programs, "progress_in_time retraced step"
     p0, p1 = np.asarray(s.pos, float), before.s.pos.astype(float)
     tgt = np.asarray(s.target, float)
     term = 0.01 * (np.linalg.norm(tgt - p0, axis=-1) - np.linalg.norm(tgt - p1, axis=-1)).sum() / N

@@ -13,7 +13,7 @@ from jaxuav.config import ConfigError, load
 from jaxuav.envs.uav import UAVEnv
 from jaxuav.envs.uav.obs_layout import decode_obs
 
-from conftest import CONFIGS
+from conftest import CONFIGS, stored_jit
 
 PLAIN = UAVEnv()
 FAULTY = UAVEnv(sensor_faults=True, max_delay=3)
@@ -40,7 +40,9 @@ def _rollout(env, params):
     return jax.vmap(episode)(jax.random.split(jax.random.key(7), EPISODES))
 
 
-ROLL = {env: jax.jit(lambda p, env=env: _rollout(env, p)) for env in (PLAIN, FAULTY)}
+# Through the program store, named by the env the lambda flies (both share one place).
+ROLL = {env: stored_jit(lambda p, env=env: _rollout(env, p), name=repr(env))
+        for env in (PLAIN, FAULTY)}
 
 
 def _without_flags(obs):

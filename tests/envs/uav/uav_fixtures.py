@@ -1,9 +1,8 @@
 """Fixtures of the UAV world's tests: one env, its params, its functions jitted once per
-module (with trace counts), and hand-made scenes."""
+module (through the program store), and hand-made scenes."""
 
 from __future__ import annotations
 
-import collections
 from types import SimpleNamespace
 
 import jax
@@ -15,7 +14,8 @@ from jaxuav.env import AutoResetWrapper
 
 from jaxuav.envs.uav import UAVEnv
 
-from uav_helpers import N, counted_jit  # noqa: F401
+from conftest import stored_jit
+from uav_helpers import N  # noqa: F401
 
 # ----------------------------------------------------------------------------------- fixtures
 @pytest.fixture(scope="module")
@@ -30,19 +30,19 @@ def params(env):
 
 @pytest.fixture(scope="module")
 def J(env):
-    """The single-env functions, jitted once for the module; J.counts counts their traces."""
-    counts = collections.Counter()
+    """The single-env functions, jitted once for the module through the program store (a later
+    run of the suite reads them back instead of tracing them); `J.step.keys` holds the keys
+    it was called with, a new one wherever jax.jit would trace again."""
     wrapper = AutoResetWrapper(env)
     return SimpleNamespace(
         env=env,
-        counts=counts,
         wrapper=wrapper,
-        reset=counted_jit(env.reset, counts, "reset"),
-        step=counted_jit(env.step, counts, "step"),
-        observe=counted_jit(env.observe, counts, "observe"),
-        global_state=counted_jit(env.global_state, counts, "global_state"),
-        wreset=counted_jit(wrapper.reset, counts, "wreset"),
-        wstep=counted_jit(wrapper.step, counts, "wstep"),
+        reset=stored_jit(env.reset),
+        step=stored_jit(env.step),
+        observe=stored_jit(env.observe),
+        global_state=stored_jit(env.global_state),
+        wreset=stored_jit(wrapper.reset),
+        wstep=stored_jit(wrapper.step),
     )
 
 
