@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from conftest import stored_jit
 from jaxuav.config import ConfigError, load
 from jaxuav.export import PARITY_TOLERANCE, export, main, run_exported
 from jaxuav.host import session as runner
@@ -139,10 +140,10 @@ def test_an_episode_flown_through_the_file_ends_as_the_native_one(fmt, tmp_path)
     path = tmp_path / f"team.{fmt}"
     export(source, fmt, path, batch=env.num_agents)
     decide = run_exported(fmt, path.read_bytes())
-    step = jax.jit(env.step)
+    step, reset = stored_jit(env.step), stored_jit(env.reset)
 
     def fly(act):
-        obs, state = env.reset(jax.random.key(7), params)
+        obs, state = reset(jax.random.key(7), params)
         starts = np.ones(env.num_agents, bool)
         for t in range(int(params.max_steps)):
             action = act(np.asarray(obs), starts)

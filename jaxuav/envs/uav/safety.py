@@ -285,8 +285,12 @@ def safety_filter(obs: jax.Array, action: jax.Array, params: EnvParams, shield: 
     safe = jnp.clip((v_safe - o.vel) / accel_dt, -1.0, 1.0)
     violated = active & (jnp.einsum("nck,nk->nc", normals, v_nominal) > limits + 1e-6)
     change = jnp.sqrt(jnp.sum((safe - clean) ** 2, -1))
+    intervened = change > 1e-6
+    # Untouched means bit for bit: the round trip through the velocity above is exact in
+    # eager arithmetic but, compiled, may come back an ulp off.
+    safe = jnp.where(intervened[:, None], safe, clean)
     cause = jnp.stack([jnp.any(violated & (causes == i), -1) for i in range(len(CAUSES))], -1)
-    return safe, {"intervened": change > 1e-6, "change": change, "cause": cause}
+    return safe, {"intervened": intervened, "change": change, "cause": cause}
 
 
 @struct.dataclass

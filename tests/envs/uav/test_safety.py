@@ -27,6 +27,9 @@ def scene(pos, vel, obstacles=FAR, target=((190.0, 100.0, 20.0), (190.0, 120.0, 
 
 
 _RESET = stored_jit(ENV.reset)
+_OBSERVE = stored_jit(ENV.observe)
+_FILTER = stored_jit(lambda obs, action: safety_filter(obs, action, PARAMS, ShieldParams(),
+                                                       ENV.obs_layout))
 
 
 def fly(env, state, action, steps=120):
@@ -75,10 +78,10 @@ def test_a_uav_driven_at_a_danger_is_turned_away_in_time(case):
 
 def test_a_uav_far_from_everything_is_not_touched():
     state = scene([[100.0, 100.0, 30.0], [60.0, 40.0, 30.0]], [[3.0, 1.0, 0.5], [0, 2.0, 0]])
-    obs = ENV.observe(state, PARAMS)
+    obs = _OBSERVE(state, PARAMS)
     for k in range(5):
         action = jax.random.uniform(jax.random.key(k), (2, 3), minval=-1, maxval=1)
-        safe, info = safety_filter(obs, action, PARAMS, ShieldParams(), ENV.obs_layout)
+        safe, info = _FILTER(obs, action)
         np.testing.assert_array_equal(np.asarray(safe), np.asarray(action))
         assert not np.any(np.asarray(info["intervened"]))
 
@@ -100,16 +103,17 @@ def test_random_actions_crash_less_through_the_filter_and_stay_inside_the_invari
 
 def test_non_finite_actions_and_empty_surroundings_stay_finite():
     state = scene([[100.0, 100.0, 30.0], [20.0, 20.0, 20.0]], [[0, 0, 0], [0, 0, 0]])
-    obs = ENV.observe(state, PARAMS)
+    obs = _OBSERVE(state, PARAMS)
     bad = jnp.array([[jnp.nan, jnp.inf, -jnp.inf], [jnp.nan, 0.0, 1e9]])
-    safe, info = safety_filter(obs, bad, PARAMS, ShieldParams(), ENV.obs_layout)
+    safe, info = _FILTER(obs, bad)
     assert np.all(np.isfinite(np.asarray(safe))) and np.all(np.abs(np.asarray(safe)) <= 1)
     assert np.all(np.isfinite(np.asarray(info["change"])))
     no_slots = UAVEnv(num_uavs=1, num_obstacles=0, num_neighbours=0,
                       num_obstacles_observed=0, num_rays=0)
-    obs, _ = no_slots.reset(jax.random.key(0), no_slots.default_params)
-    safe, _ = safety_filter(obs, jnp.full((1, 3), jnp.nan), no_slots.default_params,
-                            ShieldParams(), no_slots.obs_layout)
+    obs, _ = stored_jit(no_slots.reset)(jax.random.key(0), no_slots.default_params)
+    safe, _ = stored_jit(lambda obs, action: safety_filter(
+        obs, action, no_slots.default_params, ShieldParams(), no_slots.obs_layout),
+        name=repr(no_slots))(obs, jnp.full((1, 3), jnp.nan))
     assert np.all(np.isfinite(np.asarray(safe)))
 
 

@@ -18,12 +18,13 @@ ENV = UAVEnv(num_uavs=2, num_obstacles=1, grid_size=10, num_intruders=1)
 PARAMS = ENV.default_params.replace(max_steps=120)
 PARKED = [195.0, 5.0, 1.0, 1.0]  # the one building: a tiny cylinder in a far corner
 STEP = stored_jit(ENV.step)
+RESET = stored_jit(ENV.reset)
 
 
 def scene(pos, vel, intruder, intruder_vel):
     """Two UAVs at pos (2, 3) m with vel (2, 3) m/s, the intruder cylinder (4,) at
     intruder_vel (2,) m/s; targets far away."""
-    _, state = ENV.reset(jax.random.key(0), PARAMS)
+    _, state = RESET(jax.random.key(0), PARAMS)
     return state.replace(pos=jnp.asarray(pos, jnp.float32), vel=jnp.asarray(vel, jnp.float32),
                          target=jnp.array([[190.0, 100.0, 20.0], [190.0, 180.0, 20.0]]),
                          obstacles=jnp.asarray([PARKED, intruder], jnp.float32),
@@ -32,7 +33,7 @@ def scene(pos, vel, intruder, intruder_vel):
 
 def test_intruders_move_at_constant_velocity_and_bounce_within_their_band():
     env, params = registry.make("UAV-dynamic-v0")
-    _, state = env.reset(jax.random.key(3), params)
+    _, state = stored_jit(env.reset)(jax.random.key(3), params)
     m = env.num_obstacles
     assert state.obstacles.shape == (m + 3, 4) and state.intruder_vel.shape == (3, 2)
     speed = np.linalg.norm(np.asarray(state.intruder_vel), axis=-1)
@@ -169,10 +170,9 @@ def test_the_filter_escapes_two_intruders_closing_from_opposite_sides(first):
     crashes left in UAV-dynamic-v0 before the look-ahead): the constraints of the two point
     against each other, and projecting onto them cannot escape; the look-ahead moves the UAV
     out of both paths."""
-    _, state = ENV.reset(jax.random.key(0), PARAMS)
     env = UAVEnv(num_uavs=2, num_obstacles=1, grid_size=10, num_intruders=2)
     params = env.default_params.replace(max_steps=120)
-    _, state = env.reset(jax.random.key(0), params)
+    _, state = stored_jit(env.reset)(jax.random.key(0), params)
     state = state.replace(
         pos=jnp.array([[100.0, 100.0, 20.0], [20.0, 180.0, 20.0]]), vel=jnp.zeros((2, 3)),
         target=jnp.array([[190.0, 100.0, 20.0], [190.0, 180.0, 20.0]]),
@@ -180,7 +180,7 @@ def test_the_filter_escapes_two_intruders_closing_from_opposite_sides(first):
                                [100.0, 100.0 - first, 5.0, 60.0]], jnp.float32),
         intruder_vel=jnp.array([[0.0, -5.0], [0.0, 5.0]]))
 
-    def fly(shielded):
+    def fly(state, shielded):
         flown = Shielded(env) if shielded else env
         obs = env.observe(state, params)
         s = flown.reset(jax.random.key(0), params)[1].replace(env_state=state, obs=obs) \
@@ -192,14 +192,17 @@ def test_the_filter_escapes_two_intruders_closing_from_opposite_sides(first):
 
         return jax.lax.scan(body, s, jax.random.split(jax.random.key(1), 24))[1][-1]
 
-    assert bool(jax.jit(lambda: fly(False))())
-    assert not bool(jax.jit(lambda: fly(True))())
+    # fly closes over env and params, which the file's source fixes.
+    fly = stored_jit(fly, static_argnums=(1,), name="the pincer")
+    assert bool(fly(state, False))
+    assert not bool(fly(state, True))
 
 
 def test_the_reference_controller_reads_intruder_velocities_and_stays_bounded():
     env, params = registry.make("UAV-dynamic-v0")
-    obs, _ = env.reset(jax.random.key(0), params)
-    a = reference_action(obs, params, env.obs_layout)
+    obs, _ = stored_jit(env.reset)(jax.random.key(0), params)
+    a = stored_jit(lambda o, p: reference_action(o, p, env.obs_layout), name=repr(env))(
+        obs, params)
     assert a.shape == (env.num_uavs, 3) and bool(jnp.all(jnp.abs(a) <= 1.0))
 
 

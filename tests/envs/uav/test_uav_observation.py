@@ -228,7 +228,7 @@ def test_unusual_shapes_work(shape):
     obs, s, r, d, info = stored_jit(env.step)(jax.random.PRNGKey(1), s, a, p)
     assert obs.shape == (env.num_uavs, env.obs_size)
     assert np.all(np.isfinite(np.asarray(obs))) and np.all(np.isfinite(np.asarray(r)))
-    assert env.global_state(s, p).shape == (env.num_uavs, env.global_state_size)
+    assert stored_jit(env.global_state)(s, p).shape == (env.num_uavs, env.global_state_size)
 
 
 

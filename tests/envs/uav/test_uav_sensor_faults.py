@@ -119,12 +119,13 @@ def test_the_same_state_gives_the_same_faulty_observation():
     """The faults are drawn from the episode's key and the step: the critic's global state and
     the filter see what the actors saw."""
     env, params = registry.make("UAV-noisy-v0")
-    obs, state = env.reset(jax.random.key(0), params)
-    np.testing.assert_array_equal(env.observe(state, params), obs)
-    joint = env.global_state(state, params)[0, :env.obs_size]
+    reset, observe = stored_jit(env.reset), stored_jit(env.observe)
+    obs, state = reset(jax.random.key(0), params)
+    np.testing.assert_array_equal(observe(state, params), obs)
+    joint = stored_jit(env.global_state)(state, params)[0, :env.obs_size]
     np.testing.assert_array_equal(joint, obs[0])
-    _, other = env.reset(jax.random.key(1), params)
-    assert not np.array_equal(env.observe(other.replace(pos=state.pos, vel=state.vel,
+    _, other = reset(jax.random.key(1), params)
+    assert not np.array_equal(observe(other.replace(pos=state.pos, vel=state.vel,
                                                          obstacles=state.obstacles,
                                                          target=state.target), params), obs)
 
@@ -177,11 +178,13 @@ def test_the_filter_ignores_dropped_rays():
 
     env = UAVEnv(num_uavs=2, num_obstacles=0, sensor_faults=True)
     params = env.default_params.replace(dropout_ray=1.0)
-    _, state = env.reset(jax.random.key(0), params)
+    _, state = stored_jit(env.reset)(jax.random.key(0), params)
     state = state.replace(pos=jnp.array([[100.0, 60.0, 30.0], [100.0, 140.0, 30.0]]))
-    obs = env.observe(state, params)
+    obs = stored_jit(env.observe)(state, params)
     assert np.all(np.asarray(env.obs_layout.decode(obs).ray_missing) == 1.0)
     action = jnp.array([[0.5, 0.0, 0.0], [0.0, -0.3, 0.1]])
-    safe, info = safety_filter(obs, action, params, ShieldParams(), env.obs_layout)
+    safe, info = stored_jit(lambda o, a, p: safety_filter(o, a, p, ShieldParams(),
+                                                          env.obs_layout),
+                            name=repr(env))(obs, action, params)
     assert not np.any(np.asarray(info["intervened"]))
     np.testing.assert_array_equal(np.asarray(safe), np.asarray(action))
