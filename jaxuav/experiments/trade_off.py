@@ -455,8 +455,9 @@ class TradeOffProgressInTime(TradeOff):
                "ω near the corners as relative importance through FiLM, 4x steps": [
                    *METHODS["ω near the corners"], "objective_scale=batch",
                    "total_timesteps=4000000", "conditioning=film"]}
-    ablations = {**TradeOff.ablations, "ω through FiLM (conditioning = film)": ("ω near the corners as relative importance through FiLM, 4x steps",
-                          "ω near the corners as relative importance, 4x steps")}
+    ablations = {**TradeOff.ablations, "ω through FiLM (conditioning = film)": (
+        "ω near the corners as relative importance through FiLM, 4x steps",
+        "ω near the corners as relative importance, 4x steps")}
     quick_methods = QUICK_METHODS[1:]  # --quick: the code paths are the trade-off's own
     check = CHECK[:1]
     objectives = ["env.progress_in_time=true"]
