@@ -174,7 +174,9 @@ def test_film_starts_as_the_input_network_and_learns_through_its_own_layers(tmp_
         assert len(films) == 2  # one per FC layer around the recurrent one
         assert all(not np.any(x) for x in jax.tree.leaves(films))  # scale and shift start at 0
         rest = {k: v for k, v in torso.items() if not k.startswith("FiLM_")}
-        for a, b in zip(jax.tree.leaves(rest), jax.tree.leaves(p_plain[net]["params"]["Torso_0"])):
+        plain_torso = p_plain[net]["params"]["Torso_0"]
+        assert jax.tree.structure(rest) == jax.tree.structure(plain_torso)
+        for a, b in zip(jax.tree.leaves(rest), jax.tree.leaves(plain_torso)):
             np.testing.assert_array_equal(a, b)  # every other parameter as without FiLM
 
     spec = film.actor_spec()
