@@ -7,11 +7,12 @@ defaults) against jaxuav at the same sizes: 16 envs, 128-step rollouts, 4 epochs
 minibatches, tanh; MAPPO-RNN: FC and GRU of 128, a centralised critic, whole-rollout BPTT as
 JaxMARL trains; IPPO-FF: no RNN, two layers of 64 (rnn_size 0), a critic per agent on its own
 observation.
---env mpe runs jaxuav's trainer on JaxMARL's own MPE simple_spread (3 agents, through
-`from_jaxmarl`, registry id MPE-simple-spread-v3): the same env, so only the trainers differ,
-except for the action head (JaxMARL's scripts act through a categorical over the 5 discrete
-moves; jaxuav's policy is Gaussian, so it drives the env's continuous 5-vector, the same
-physics). --env uav runs jaxuav on its own UAV env with 3 UAVs instead.
+--env mpe runs jaxuav's trainer on JaxMARL's own MPE simple_spread with its 5 discrete moves
+(3 agents, through `from_jaxmarl`, registry id MPE-simple-spread-discrete-v3), as JaxMARL's
+scripts train it: the same env and the same action head (a categorical over the moves), so
+only the trainers differ. --env mpe-continuous runs it with continuous actions instead
+(MPE-simple-spread-v3, a Gaussian over the env's 5-vector, the same physics; JaxMARL's side
+stays discrete), --env uav on jaxuav's own UAV env with 3 UAVs.
 
 Each side runs in a fresh interpreter, one after the other, in ABBA order over --pairs pairs.
 This machine's speed drifts by tens of percent over minutes, so the figure that means
@@ -79,7 +80,7 @@ def _number(value):
 # JaxMARL's scripts: their config file and whether they train an RNN.
 SCRIPTS = {"mappo_rnn_mpe.py": ("mappo_homogenous_rnn_mpe.yaml", True),
            "ippo_ff_mpe.py": ("ippo_ff_mpe.yaml", False)}
-MPE = "MPE-simple-spread-v3"
+MPE = {"mpe": "MPE-simple-spread-discrete-v3", "mpe-continuous": "MPE-simple-spread-v3"}
 
 
 def _jaxmarl(script: str):
@@ -125,9 +126,9 @@ def jaxuav_case(env: str, recurrent: bool, jaxmarl_config: dict | None = None) -
     else:
         case = dict(BASE, **dict(JAXMARL_SIZES, rnn="none", critic="local", fc_size=64,
                                  rnn_size=0), chunk_length=0)
-    if env == "mpe":
+    if env in MPE:
         case.pop("env.num_uavs")
-        case.update({"env.id": MPE, "activation": "tanh"})
+        case.update({"env.id": MPE[env], "activation": "tanh"})
     if jaxmarl_config:
         case.update(lr=jaxmarl_config["LR"], ent_coef=jaxmarl_config["ENT_COEF"],
                     anneal_lr=str(bool(jaxmarl_config["ANNEAL_LR"])).lower())
@@ -212,8 +213,9 @@ def main() -> None:
     ap.add_argument("--script", required=True,
                     help="baselines/MAPPO/mappo_rnn_mpe.py or baselines/IPPO/ippo_ff_mpe.py of "
                          "a JaxMARL checkout")
-    ap.add_argument("--env", choices=["uav", "mpe"], default="uav",
-                    help="jaxuav's side: its UAV env (3 UAVs) or JaxMARL's MPE simple_spread")
+    ap.add_argument("--env", choices=["uav", *MPE], default="uav",
+                    help="jaxuav's side: its UAV env (3 UAVs) or JaxMARL's MPE simple_spread "
+                         "(discrete moves, as JaxMARL's side, or continuous actions)")
     ap.add_argument("--pairs", type=int, default=3)
     ap.add_argument("--updates", type=int, default=4, help="updates per timed run")
     ap.add_argument("--repeats", type=int, default=2)
@@ -235,7 +237,8 @@ def main() -> None:
     sys.path.insert(0, HERE)
     from common import write_results
 
-    case = os.path.basename(args.script)[:-3] + ("" if args.env == "uav" else f"_on_{args.env}")
+    case = os.path.basename(args.script)[:-3] + ("" if args.env == "uav" else
+                                           f"_on_{args.env.replace('-', '_')}")
     tag = "" if case == "mappo_rnn_mpe" else f"_{case}"
     out = args.out or os.path.join(HERE, "results", f"jaxmarl_side_by_side{tag}"
                                    f"{'_curves' if args.curves else ''}.json")

@@ -11,7 +11,8 @@ file computes one decision of B UAVs (default 1: one UAV, as a companion compute
              at a UAV's first step (its recurrent state is reset inside); hidden_0 ...
              hidden_{H-1} (B, size) float32, the recurrent state the previous call returned
              (zeros at the start; a policy without a recurrent layer has none)
-    outputs  action (B, A) float32 in [-1, 1] (the Gaussian's mean, i.e. what
+    outputs  action (B, A) float32 in [-1, 1] (the Gaussian's mean, or for an env with
+             discrete actions the most likely choice one-hot, i.e. what
              `Policy.act(..., deterministic=True)` gives); hidden_0_out ... hidden_{H-1}_out
 
 A weight-conditioned policy is exported for one ω (`--weights`, default the run's
@@ -136,6 +137,8 @@ def _action_meaning(env, params) -> str:
     if hasattr(params, "max_accel"):
         return (f"acceleration command per axis (x, y, z) in [-1, 1], times max_accel = "
                 f"{float(params.max_accel):g} m/s^2, applied for dt = {float(params.dt):g} s")
+    if env.action_spec(params).categorical:
+        return f"the env's discrete action, one-hot over its {env.action_size} choices"
     return "the env's action, in [-1, 1]"
 
 

@@ -175,11 +175,13 @@ def _uav_report(stats, env, params):
     return report(stats, env, params)
 
 
-def _simple_spread(num_agents: int = 3, num_landmarks: int = 3, local_ratio: float = 0.5):
-    """JaxMARL's MPE simple_spread with continuous actions, on the contract."""
+def _simple_spread(num_agents: int = 3, num_landmarks: int = 3, local_ratio: float = 0.5,
+                   action_type: str = "Continuous"):
+    """JaxMARL's MPE simple_spread on the contract, with continuous actions or ("Discrete")
+    its 5 discrete moves."""
     from jaxuav.adapters.jaxmarl import make_jaxmarl
 
-    return make_jaxmarl("MPE_simple_spread_v3", action_type="Continuous",
+    return make_jaxmarl("MPE_simple_spread_v3", action_type=action_type,
                         num_agents=num_agents, num_landmarks=num_landmarks,
                         local_ratio=local_ratio)
 
@@ -237,3 +239,7 @@ register(EnvSpec("Rendezvous-v0", RendezvousEnv, kwargs={"num_agents": 3},
                  about="3 point masses in 2D meet at a common point"))
 register(EnvSpec("MPE-simple-spread-v3", _simple_spread,
                  about="JaxMARL's MPE simple_spread (continuous actions) through from_jaxmarl"))
+register(EnvSpec("MPE-simple-spread-discrete-v3", _simple_spread,
+                 kwargs={"action_type": "Discrete"},
+                 about="the same with its 5 discrete moves, as JaxMARL's own baselines train "
+                       "it (a categorical actor)"))

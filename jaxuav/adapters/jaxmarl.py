@@ -2,7 +2,8 @@
 
 `to_jaxmarl(env, params)`: a `jaxmarl.environments.MultiAgentEnv` running a jaxuav env, so
 JaxMARL's wrappers and training loops drive it. `from_jaxmarl(env)`: an env of the jaxuav
-contract running a continuous-action JaxMARL env, so jaxuav's trainer and evaluation drive it.
+contract running a JaxMARL env with continuous (Box) or discrete (Discrete) actions, so
+jaxuav's trainer and evaluation drive it.
 Both stay pure JAX: everything jits, vmaps and scans.
 """
 
@@ -20,7 +21,7 @@ from flax import struct
 try:
     from jaxmarl.environments import MultiAgentEnv as JaxMARLEnv
     from jaxmarl.environments import State as JaxMARLState
-    from jaxmarl.environments.spaces import Box
+    from jaxmarl.environments.spaces import Box, Discrete
 except ImportError as err:
     raise ImportError("jaxuav.adapters.jaxmarl needs the optional extra: "
                       "pip install 'jaxuav[jaxmarl]'") from err
@@ -47,7 +48,8 @@ class UAVJaxMARLEnv(JaxMARLEnv):
       observation: (obs_size,) float32, the agent's row of the env's observation, a `Box`
           bounded as the env's observation_spec says;
       action: (action_size,) float32, a `Box` as the env's action_spec says (for UAVEnv
-          [-1, 1], acceleration command per axis times max_accel, m/s^2);
+          [-1, 1], acceleration command per axis times max_accel, m/s^2); where the action
+          spec is categorical, an int, a `Discrete(action_size)` (the env gets it one-hot);
       reward: () float32, the env's reward of the agent (the team reward, for UAVEnv);
       done: () bool, the agent no longer plays (arrived or crashed) or the episode ended;
           dones["__all__"]: the episode ended (terminated or truncated).
@@ -71,8 +73,10 @@ class UAVJaxMARLEnv(JaxMARLEnv):
         self.observation_spaces = {
             agent: Box(obs_spec.low, obs_spec.high, (env.obs_size,), jnp.float32)
             for agent in self.agents}
+        self.categorical = action_spec.categorical
         self.action_spaces = {
-            agent: Box(action_spec.low, action_spec.high, (env.action_size,), jnp.float32)
+            agent: (Discrete(env.action_size) if self.categorical else
+                    Box(action_spec.low, action_spec.high, (env.action_size,), jnp.float32))
             for agent in self.agents}
 
     def _split(self, x: jax.Array) -> dict[str, jax.Array]:
@@ -90,7 +94,9 @@ class UAVJaxMARLEnv(JaxMARLEnv):
     def step_env(self, key: jax.Array, state: UAVJaxMARLState, actions: dict[str, jax.Array]):
         """One step (params.dt s for UAVEnv) without reset: (obs, state, rewards, dones, info),
         dicts keyed by agent (see the class docstring)."""
-        action = jnp.stack([actions[agent] for agent in self.agents])  # (N, A)
+        action = jnp.stack([jax.nn.one_hot(actions[agent], self.env.action_size)
+                            if self.categorical else actions[agent]
+                            for agent in self.agents])  # (N, A)
         obs, env_state, reward, done, info = self.env.step(key, state.env_state, action,
                                                            self.params)
         ended = info["terminated"] | info["truncated"]
@@ -134,14 +140,18 @@ class JaxMARLContractState:
 
 
 class JaxMARLContractEnv:
-    """A continuous-action JaxMARL env on the jaxuav contract; build it with `from_jaxmarl`.
+    """A JaxMARL env on the jaxuav contract; build it with `from_jaxmarl`.
 
     Agents are the JaxMARL env's `agents`, in order (N of them). Shapes:
       observation (N, obs_size): each agent's observation flattened and zero-padded to the
           largest agent's size, obs_size;
-      action (N, action_size) in [-1, 1]: agent i's first A_i entries (A_i its Box's size,
-          action_size the largest) map affinely onto its Box [low, high] (-1 -> low,
-          1 -> high); the rest are ignored. Out-of-range entries are clipped;
+      action (N, action_size), where every agent's action space is a Box: in [-1, 1], agent
+          i's first A_i entries (A_i its Box's size, action_size the largest) map affinely
+          onto its Box [low, high] (-1 -> low, 1 -> high); the rest are ignored.
+          Out-of-range entries are clipped;
+      action (N, action_size), where every agent's is Discrete (the action spec is then
+          categorical): agent i takes the argmax of its first n_i entries (n_i its number of
+          choices, action_size the largest), so a one-hot row is that choice;
       reward (N,): the team reward, the mean of the agents' rewards, for every agent;
           reward_components ("reward",) holds the same team reward;
       global state (N, N obs_size + N): all padded observations concatenated, then the
@@ -165,18 +175,25 @@ class JaxMARLContractEnv:
         self.num_agents = len(self.agents)
         obs_spaces = [env.observation_space(agent) for agent in self.agents]
         action_spaces = [env.action_space(agent) for agent in self.agents]
-        for agent, space in [*zip(self.agents, obs_spaces), *zip(self.agents, action_spaces)]:
+        for agent, space in zip(self.agents, obs_spaces):
             if not isinstance(space, Box):
-                raise TypeError(f"from_jaxmarl needs Box observation and action spaces; "
-                                f"{agent} has a {type(space).__name__}")
+                raise TypeError(f"from_jaxmarl needs Box observation spaces; {agent} has a "
+                                f"{type(space).__name__}")
+        kinds = {type(space) for space in action_spaces}
+        if not (kinds <= {Box} or kinds <= {Discrete}):
+            raise TypeError(f"from_jaxmarl needs every agent's action space to be a Box, or "
+                            f"every one Discrete; got {sorted(k.__name__ for k in kinds)}")
+        self.discrete = kinds <= {Discrete}
         obs_sizes = [math.prod(space.shape) for space in obs_spaces]
         self.obs_size = max(obs_sizes)
-        self.action_size = max(math.prod(space.shape) for space in action_spaces)
+        self._choices = [int(space.n) for space in action_spaces] if self.discrete else []
+        self.action_size = (max(self._choices) if self.discrete
+                            else max(math.prod(space.shape) for space in action_spaces))
         self.global_state_size = self.num_agents * (self.obs_size + 1)
         self.episode_metrics = {}
         # Static (numpy) per-agent bounds: the affine map from [-1, 1] is built at trace time.
         self._action_low, self._action_high = [], []
-        for agent, space in zip(self.agents, action_spaces):
+        for agent, space in zip(self.agents, action_spaces if not self.discrete else []):
             low = np.broadcast_to(np.asarray(space.low, np.float32), space.shape).ravel()
             high = np.broadcast_to(np.asarray(space.high, np.float32), space.shape).ravel()
             if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
@@ -209,6 +226,9 @@ class JaxMARLContractEnv:
                          high=self._obs_high)
 
     def action_spec(self, params) -> ArraySpec:
+        if self.discrete:
+            return ArraySpec((self.num_agents, self.action_size), low=0.0, high=1.0,
+                             categorical=True)
         return ArraySpec((self.num_agents, self.action_size), low=-1.0, high=1.0)
 
     def global_state_spec(self, params) -> ArraySpec:
@@ -240,11 +260,7 @@ class JaxMARLContractEnv:
     def step(self, key: jax.Array, state: JaxMARLContractState, action: jax.Array, params):
         """One step of the JaxMARL env, without its auto-reset: (obs (N, obs_size), state,
         reward (N,), done (N,), info) as the contract says (see the class docstring)."""
-        a = jnp.clip(jnp.nan_to_num(action), -1.0, 1.0)
-        actions = {agent: (low + (a[i, :low.size] + 1.0) * 0.5 * (high - low)).reshape(
-                       self.env.action_space(agent).shape)
-                   for i, (agent, low, high) in enumerate(
-                       zip(self.agents, self._action_low, self._action_high))}
+        actions = self._actions(action)
         obs, env_state, rewards, dones, _ = self.env.step_env(key, state.env_state, actions)
         ended = jnp.asarray(dones["__all__"], bool)
         at_limit = (self._max_steps is not None and hasattr(env_state, "step")
@@ -259,11 +275,23 @@ class JaxMARLContractEnv:
         new = state.replace(env_state=env_state)
         return self._stack(obs), new, jnp.full((n,), team), done, info
 
+    def _actions(self, action: jax.Array) -> dict[str, jax.Array]:
+        """The contract's action (N, action_size) -> the JaxMARL env's {agent: action}."""
+        if self.discrete:
+            return {agent: jnp.argmax(action[i, :n]).astype(jnp.int32)
+                    for i, (agent, n) in enumerate(zip(self.agents, self._choices))}
+        a = jnp.clip(jnp.nan_to_num(action), -1.0, 1.0)
+        return {agent: (low + (a[i, :low.size] + 1.0) * 0.5 * (high - low)).reshape(
+                    self.env.action_space(agent).shape)
+                for i, (agent, low, high) in enumerate(
+                    zip(self.agents, self._action_low, self._action_high))}
+
 
 def from_jaxmarl(env: JaxMARLEnv) -> JaxMARLContractEnv:
-    """An env of the jaxuav contract running the JaxMARL env `env` (Box observation and action
-    spaces, finite action bounds), e.g. jaxmarl.make("MPE_simple_spread_v3",
-    action_type="Continuous"). Train it with make_train(config, env, env.default_params)."""
+    """An env of the jaxuav contract running the JaxMARL env `env` (Box observation spaces;
+    Box action spaces with finite bounds, or Discrete ones), e.g.
+    jaxmarl.make("MPE_simple_spread_v3") (discrete moves) or with action_type="Continuous".
+    Train it with make_train(config, env, env.default_params)."""
     if not isinstance(env, JaxMARLEnv):
         raise TypeError(f"from_jaxmarl needs a jaxmarl MultiAgentEnv, got {type(env).__name__}")
     return JaxMARLContractEnv(env)

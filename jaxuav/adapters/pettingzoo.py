@@ -30,7 +30,9 @@ class UAVParallelEnv(ParallelEnv):
           ratios of params, e.g. obstacle height minus altitude / ceiling exceeds 1 when
           obstacles are taller than the ceiling, as by default);
       action: (action_size,) float32 within the env's action_spec (for UAVEnv: [-1, 1],
-          acceleration command per axis times max_accel, m/s^2);
+          acceleration command per axis times max_accel, m/s^2); where the action spec is
+          categorical, an int in [0, action_size), a `Discrete` space (the env gets it
+          one-hot);
       reward: the team reward of the step (a Python float, the same for every agent);
       info: "reward_components" (R,) float32, the unweighted components of the step (named by
           env.reward_components); "arrived", "crashed" (bool) the agent's status after the
@@ -66,8 +68,11 @@ class UAVParallelEnv(ParallelEnv):
         self.observation_spaces = {
             agent: spaces.Box(obs_spec.low, obs_spec.high, (env.obs_size,), np.float32)
             for agent in self.possible_agents}
+        self._categorical = action_spec.categorical
         self.action_spaces = {
-            agent: spaces.Box(action_spec.low, action_spec.high, (env.action_size,), np.float32)
+            agent: (spaces.Discrete(env.action_size) if self._categorical else
+                    spaces.Box(action_spec.low, action_spec.high, (env.action_size,),
+                               np.float32))
             for agent in self.possible_agents}
         self._reset = jax.jit(env.reset)
         self._step = jax.jit(env.step)
@@ -77,7 +82,7 @@ class UAVParallelEnv(ParallelEnv):
     def observation_space(self, agent: str) -> spaces.Box:
         return self.observation_spaces[agent]
 
-    def action_space(self, agent: str) -> spaces.Box:
+    def action_space(self, agent: str) -> spaces.Space:
         return self.action_spaces[agent]
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None
@@ -114,6 +119,9 @@ class UAVParallelEnv(ParallelEnv):
         # shape keeps the one compiled step.
         action = np.zeros((self.env.num_agents, self.env.action_size), np.float32)
         for agent in self.agents:
+            if self._categorical:
+                action[self._index[agent]] = self._one_hot(agent, actions[agent])
+                continue
             a = np.asarray(actions[agent], np.float32)
             if a.shape != (self.env.action_size,):
                 raise ValueError(f"action of {agent} must have shape "
@@ -140,6 +148,14 @@ class UAVParallelEnv(ParallelEnv):
         self.agents = [agent for agent in self.agents
                        if not (terminations[agent] or truncations[agent])]
         return observations, rewards, terminations, truncations, infos
+
+    def _one_hot(self, agent: str, choice) -> np.ndarray:
+        """A discrete action (an int in [0, action_size)) as the env's one-hot row."""
+        n = self.env.action_size
+        if np.ndim(choice) != 0 or not np.issubdtype(np.asarray(choice).dtype, np.integer) \
+                or not 0 <= int(choice) < n:
+            raise ValueError(f"action of {agent} must be an int in [0, {n}), got {choice!r}")
+        return np.eye(n, dtype=np.float32)[int(choice)]
 
 
 def to_pettingzoo(env: MultiAgentEnv, params: Any = None, seed: int = 0) -> "UAVParallelEnv":

@@ -15,6 +15,8 @@ R = len(reward_components).
 
     reset(key, params) -> (obs (N, O) float32, state)
     step(key, state, action (N, A), params) -> (obs, state, reward (N,), done (N,), info)
+        action: float32, continuous within action_spec's bounds, or, where action_spec is
+                categorical, each row one-hot over A choices (the env acts on its argmax)
         reward: the team reward, the same for every agent. jaxuav trains cooperative teams
                 (MAPPO's centralised critic values the team): the rollout and the auto-reset
                 wrapper read agent 0's entry, and info["reward_components"] likewise. An env
@@ -51,12 +53,18 @@ import numpy as np
 
 @dataclass(frozen=True)
 class ArraySpec:
-    """Shape, dtype and elementwise bounds of an array (cf. gymnax spaces, Jumanji specs)."""
+    """Shape, dtype and elementwise bounds of an array (cf. gymnax spaces, Jumanji specs).
+
+    categorical (action specs only): each row of the last axis is one-hot over its
+    shape[-1] choices, a discrete action (cf. gymnax's Discrete, given one-hot so that every
+    env's action stays a float (N, A) array); the trainer's actor is then a categorical
+    distribution rather than a Gaussian."""
 
     shape: tuple[int, ...]
     dtype: str = "float32"
     low: float = -math.inf
     high: float = math.inf
+    categorical: bool = False
 
     def contains(self, x) -> bool:
         x = np.asarray(x)

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 
 from jaxuav.config import NetworkConfig
 from jaxuav.networks import Actor, ActorSpec, Critic, initial_hidden
-from jaxuav.networks.actor_critic import normal
+from jaxuav.networks.actor_critic import normal, one_hot_categorical
 from jaxuav.networks.recurrent import hidden_width
 
 
@@ -81,6 +81,8 @@ class Agent(NamedTuple):
 
 
 def _reshape_dist(dist: Any, lead: tuple) -> Any:
+    if hasattr(dist, "logits"):  # the categorical head
+        return one_hot_categorical(dist.logits.reshape(*lead, -1))
     return normal(dist.loc.reshape(*lead, -1), dist.scale_diag.reshape(*lead, -1))
 
 
@@ -93,29 +95,38 @@ def _cells(network: NetworkConfig) -> tuple[str | None, str | None]:
             network.cell if network.rnn in ("both", "critic") else None)
 
 
-def actor_spec(network: NetworkConfig, obs_size: int, action_size: int, num_weights: int = 0
-               ) -> ActorSpec:
-    """The actor of `network` for observations of obs_size (+ num_weights entries of ω)."""
+def actor_spec(network: NetworkConfig, obs_size: int, action_size: int, num_weights: int = 0,
+               head: str = "gaussian") -> ActorSpec:
+    """The actor of `network` for observations of obs_size (+ num_weights entries of ω), with
+    the `head` of the env's actions (`action_head`)."""
     return ActorSpec(obs_size=obs_size, action_size=action_size, cell=_cells(network)[0],
                      fc_size=network.fc_size, rnn_size=network.rnn_size,
                      activation=network.activation, init_log_std=network.init_log_std,
                      num_weights=num_weights, frames=network.frames,
-                     conditioning=network.conditioning)
+                     conditioning=network.conditioning, head=head)
+
+
+def action_head(env, env_params) -> str:
+    """"categorical" where the env's action spec is (one-hot discrete actions), else
+    "gaussian"."""
+    return "categorical" if env.action_spec(env_params).categorical else "gaussian"
 
 
 def make_agent(network: NetworkConfig, num_agents: int, action_size: int, obs_size: int,
-               critic_size: int, num_values: int = 0, num_weights: int = 0) -> Agent:
+               critic_size: int, num_values: int = 0, num_weights: int = 0,
+               head: str = "gaussian") -> Agent:
     """The networks of `network` for an env with `num_agents` agents of `action_size` actions,
     actor inputs of obs_size and critic inputs of critic_size numbers; num_values: 0 for a
     scalar critic, else one value per reward component; num_weights: the entries of ω at the
-    end of both inputs (weight-conditioned), else 0."""
+    end of both inputs (weight-conditioned), else 0; head: the actor's distribution
+    (`action_head`)."""
     actor_cell, critic_cell = _cells(network)
     common = dict(fc_size=network.fc_size, rnn_size=network.rnn_size,
                   activation=network.activation, num_weights=num_weights,
                   conditioning=network.conditioning)
     return Agent(
         actor=Actor(action_size=action_size, cell=actor_cell,
-                    init_log_std=network.init_log_std, **common),
+                    init_log_std=network.init_log_std, head=head, **common),
         critic=Critic(cell=critic_cell, num_values=num_values, **common),
         actor_cell=actor_cell, critic_cell=critic_cell,
         actor_width=hidden_width(actor_cell, network.rnn_size, network.frames, obs_size),

@@ -21,7 +21,7 @@ from jaxuav import registry
 from jaxuav.config import Config, ConfigError
 from jaxuav.env import AutoResetWrapper
 from jaxuav.env.conditioning import WeightConditioned, WeightDistribution
-from jaxuav.mappo.agent import Agent, actor_spec, make_agent
+from jaxuav.mappo.agent import Agent, action_head, actor_spec, make_agent
 from jaxuav.mappo.rollout import EnvCarry, rollout
 from jaxuav.mappo.update import make_batch, ppo_update
 from jaxuav.networks import ActorSpec
@@ -91,16 +91,17 @@ class Trainer:
         self.critic_size = (env.global_state_size if config.network.critic == "centralised"
                             else env.obs_size)
         self.num_weights = num_rewards if config.weights == "conditioned" else 0
+        self.head = action_head(env, self.env_params)
         self.agent: Agent = make_agent(config.network, env.num_agents, env.action_size,
                                        env.obs_size, self.critic_size,
                                        num_rewards if config.vector_critic else 0,
-                                       self.num_weights)
+                                       self.num_weights, self.head)
         self.optimizer = make_optimizer(config)
 
     def actor_spec(self) -> ActorSpec:
         """The actor this trainer trains (what a policy file or `Policy` rebuilds)."""
         return actor_spec(self.config.network, self.obs_size, self.raw_env.action_size,
-                          self.num_weights)
+                          self.num_weights, self.head)
 
     @staticmethod
     def actor_params(state: "RunnerState") -> dict:

@@ -79,10 +79,14 @@ class Torso(nn.Module):
 
 
 class Actor(nn.Module):
-    """Gaussian policy over the 3D acceleration command, shared by all UAVs.
+    """The policy shared by all agents, and its new hidden state.
 
-    Returns a distrax MultivariateNormalDiag with mean (T, B, A) from the network and a learned,
-    state-independent standard deviation (exp of a parameter vector), and the new hidden state.
+    head "gaussian" (continuous actions, e.g. the UAV's 3D acceleration command): a distrax
+    MultivariateNormalDiag with mean (T, B, A) from the network and a learned,
+    state-independent standard deviation (exp of the parameter vector log_std).
+    head "categorical" (an env whose action spec is categorical): a distrax
+    OneHotCategorical over A choices with logits (T, B, A) from the network, whose samples
+    and mode are one-hot float32 (T, B, A).
     """
 
     action_size: int
@@ -93,12 +97,15 @@ class Actor(nn.Module):
     init_log_std: float = -0.5
     num_weights: int = 0  # ω's entries at the end of obs (conditioned policies), for FiLM
     conditioning: Literal["input", "film"] = "input"  # how ω is read (`Torso`)
+    head: Literal["gaussian", "categorical"] = "gaussian"
 
     @nn.compact
     def __call__(self, hidden: Hidden, obs: jax.Array, resets: jax.Array):
         x, hidden = Torso(self.fc_size, self.rnn_size, self.cell, self.activation,
                           self.num_weights, self.conditioning)(hidden, obs, resets)
         mean = dense(self.action_size, orthogonal(0.01), x)
+        if self.head == "categorical":  # near-uniform at first, as the Gaussian near 0
+            return one_hot_categorical(mean), hidden
         log_std = self.param("log_std", nn.initializers.constant(self.init_log_std),
                              (self.action_size,))
         return normal(mean, jnp.exp(log_std) * jnp.ones_like(mean)), hidden
@@ -111,6 +118,14 @@ def normal(mean: jax.Array, scale: jax.Array) -> "distrax.MultivariateNormalDiag
     import distrax
 
     return distrax.MultivariateNormalDiag(mean, scale)
+
+
+def one_hot_categorical(logits: jax.Array) -> "distrax.OneHotCategorical":
+    """The categorical distribution of `logits` (..., A) over one-hot float32 actions (as
+    `normal`, distrax is imported when traced)."""
+    import distrax
+
+    return distrax.OneHotCategorical(logits=logits, dtype=jnp.float32)
 
 
 class Critic(nn.Module):

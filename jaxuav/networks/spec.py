@@ -26,12 +26,13 @@ class ActorSpec:
     num_weights: int = 0
     frames: int = 1  # inputs the "stack" cell reads (the current one and frames - 1 before)
     conditioning: str = "input"  # how a conditioned actor reads ω: "input" or "film" (`Torso`)
+    head: str = "gaussian"  # "gaussian" (continuous actions) or "categorical" (one-hot)
 
     def build(self) -> Actor:
         return Actor(action_size=self.action_size, fc_size=self.fc_size,
                      rnn_size=self.rnn_size, cell=self.cell, activation=self.activation,
                      init_log_std=self.init_log_std, num_weights=self.num_weights,
-                     conditioning=self.conditioning)
+                     conditioning=self.conditioning, head=self.head)
 
     def initial_hidden(self, rows: int) -> tuple:
         """The hidden state at an episode start, one row per agent."""

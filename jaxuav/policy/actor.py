@@ -152,8 +152,8 @@ class Policy:
             deterministic: bool = True, weights=None, shielded: bool | None = None
             ) -> tuple[jax.Array, tuple]:
         """obs (N, O) as the env gives it, starts (N,) bool (their hidden state is reset
-        first) -> (action (N, A) in [-1, 1], new hidden). deterministic: the Gaussian's mean;
-        else pass a key. weights: the ω (R,) to fly for (see `weights`). shielded: pass the
+        first) -> (action (N, A) in [-1, 1], new hidden). deterministic: the Gaussian's mean
+        (a categorical actor's: its most likely choice, one-hot); else pass a key. weights: the ω (R,) to fly for (see `weights`). shielded: pass the
         action through the env's safety filter (default: where one fits the env, unless the
         run's shield is "off")."""
         if not deterministic and key is None:

@@ -2,7 +2,8 @@
 
 Both directions are checked against the other library's own machinery on the same keys:
 a UAVEnv under JaxMARL's `LogWrapper` against jaxuav's `AutoResetWrapper`, and JaxMARL's MPE
-simple_spread (continuous actions) under jaxuav's `AutoResetWrapper` against `LogWrapper`.
+simple_spread (continuous actions, and its discrete moves) under jaxuav's `AutoResetWrapper`
+against `LogWrapper`.
 JaxMARL's training scripts (IPPO, MAPPO, ...) are not part of its wheel, so its wrapper stands
 in for them; the reverse direction trains with jaxuav's own trainer.
 """
@@ -14,6 +15,7 @@ import numpy as np
 import pytest
 
 jaxmarl = pytest.importorskip("jaxmarl")
+from jaxmarl.environments.spaces import Discrete
 from jaxmarl.wrappers.baselines import LogWrapper
 
 from jaxuav.adapters import from_jaxmarl, to_jaxmarl
@@ -33,18 +35,23 @@ def spread():
 def side_by_side(marl, contract, params, action_size, key):
     """NUM_STEPS steps of NUM_ENVS envs, `LogWrapper(marl)` and `AutoResetWrapper(contract)`
     on the same keys and the same uniform actions in [-1, 1] (the JaxMARL side gets them
-    mapped by `to_marl`); returns both sides' outputs per step, stacked (T, E, ...)."""
+    mapped by `to_marl`: onto each agent's Box, or, for Discrete spaces, the argmax, which is
+    what a one-hot row means); returns both sides' outputs per step, stacked (T, E, ...)."""
     log, auto = LogWrapper(marl), AutoResetWrapper(contract)
     n = contract.num_agents
     keys = jax.random.split(key, NUM_ENVS)
     _, log_state = jax.vmap(log.reset)(keys)
     _, auto_state = jax.vmap(auto.reset, (0, None))(keys, params)
 
-    def to_marl(a):  # (E, N, A) in [-1, 1] -> {agent: (E, A_agent)} in the agent's Box
+    def to_marl(a):  # (E, N, A) in [-1, 1] -> {agent: (E, A_agent)} in the agent's space
         out = {}
         for i, agent in enumerate(marl.agents):
-            box = marl.action_space(agent)
-            out[agent] = box.low + (a[:, i, :box.shape[0]] + 1.0) * 0.5 * (box.high - box.low)
+            space = marl.action_space(agent)
+            if isinstance(space, Discrete):
+                out[agent] = jax.numpy.argmax(a[:, i, :space.n], -1)
+                continue
+            out[agent] = space.low + (a[:, i, :space.shape[0]] + 1.0) * 0.5 * (
+                space.high - space.low)
         return out
 
     def step(carry, key):
@@ -159,6 +166,46 @@ def test_mpe_spread_on_the_contract_matches_jaxmarl_episodes():
     np.testing.assert_array_equal(gs[:, :-3], np.broadcast_to(obs_j[0, 0].ravel(), (3, 54)))
 
 
+def test_mpe_spread_with_discrete_moves_matches_jaxmarl_episodes():
+    """With its 5 discrete moves (JaxMARL's default, as its baselines train it), the action
+    spec is categorical, a row's argmax (a one-hot row: its choice) is the move, and the
+    episodes are JaxMARL's own; back through `to_jaxmarl` and `to_pettingzoo` the moves are
+    Discrete spaces again, and PettingZoo's API test passes."""
+    from pettingzoo.test import parallel_api_test
+
+    from jaxuav.adapters import to_pettingzoo
+
+    marl = jaxmarl.make("MPE_simple_spread_v3")
+    env = from_jaxmarl(marl)
+    spec = env.action_spec(())
+    assert spec.categorical and (env.action_size, spec.low, spec.high) == (5, 0.0, 1.0)
+    assert not from_jaxmarl(spread()).action_spec(()).categorical
+    out = jax.device_get(jax.jit(side_by_side, static_argnums=(0, 1, 3))(
+        marl, env, (), env.action_size, jax.random.key(2)))
+    obs_m, rew_m, done_m, _ = out["marl"]
+    obs_j, rew_j, _, info_j = out["jaxuav"]
+    np.testing.assert_allclose(np.stack([obs_m[a] for a in marl.agents], 2), obs_j, atol=1e-5)
+    np.testing.assert_allclose(rew_j[..., 0], np.mean(np.stack(
+        [rew_m[a] for a in marl.agents], -1), -1), rtol=1e-6)
+    np.testing.assert_array_equal(info_j["episode_done"], done_m["__all__"])
+
+    back = to_jaxmarl(env)
+    assert all(isinstance(back.action_space(a), Discrete) and back.action_space(a).n == 5
+               for a in back.agents)
+    _, state = back.reset(jax.random.key(0))
+    moves = {agent: jax.numpy.int32(k) for agent, k in zip(back.agents, (1, 2, 4))}
+    _, after, *_ = back.step_env(jax.random.key(1), state, moves)
+    _, direct, *_ = marl.step_env(jax.random.key(1), state.env_state.env_state, moves)
+    np.testing.assert_allclose(after.env_state.env_state.p_pos, direct.p_pos, atol=1e-6)
+
+    pz = to_pettingzoo(env, seed=1)
+    assert pz.action_space("agent_0").n == 5
+    parallel_api_test(pz, num_cycles=30)
+    pz.reset(seed=0)
+    with pytest.raises(ValueError, match=r"action of agent_0 must be an int in \[0, 5\)"):
+        pz.step({agent: 5 for agent in pz.agents})
+
+
 def test_agents_with_different_observation_sizes_are_zero_padded():
     marl = jaxmarl.make("MPE_simple_adversary_v3", action_type="Continuous")
     sizes = [marl.observation_space(a).shape[0] for a in marl.agents]
@@ -178,24 +225,28 @@ def test_bad_inputs_raise(uav):
         to_jaxmarl(AutoResetWrapper(env), params)
     with pytest.raises(ValueError, match="invalid params"):
         to_jaxmarl(env, params.replace(start_x=params.obstacle_x))  # starts among obstacles
-    with pytest.raises(TypeError, match="Box"):
-        from_jaxmarl(jaxmarl.make("MPE_simple_spread_v3"))  # discrete actions
+    with pytest.raises(TypeError, match="Box observation spaces"):
+        from_jaxmarl(jaxmarl.make("switch_riddle"))  # MultiDiscrete observations
     with pytest.raises(TypeError, match="MultiAgentEnv"):
         from_jaxmarl(LogWrapper(spread()))  # wrappers auto-reset inside step
 
 
 @pytest.mark.slow
 @pytest.mark.xla_defaults
-def test_jaxuav_trainer_learns_mpe_spread():
-    """Feed-forward MAPPO (rnn=none, the cheapest to compile) on simple_spread: the mean team
-    return (26 steps, about -26 at the start) rises by more than 2 over 200 updates."""
-    env = from_jaxmarl(spread())
+def test_jaxuav_trainer_learns_mpe_spread_with_discrete_moves():
+    """Feed-forward MAPPO (rnn=none, the cheapest to compile) on simple_spread's discrete
+    moves, as JaxMARL's baselines train it: a categorical actor (no log_std; its entropy
+    starts at ln 5, the PPO ratio is 1 on the first minibatch) whose mean team return (26
+    steps, about -26 at the start) rises by more than 2 over 200 updates."""
+    env = from_jaxmarl(jaxmarl.make("MPE_simple_spread_v3"))
     config = load(None, ["total_timesteps=166400", "num_envs=16", "num_steps=52",
                          "chunk_length=13", "fc_size=32", "lr=3e-3", "rnn=none"])
     state, metrics = jax.jit(make_train(config, env, env.default_params))(jax.random.key(0))
     metrics = jax.device_get(metrics)
-    assert state.params["actor"]["params"]["log_std"].shape == (5,)
+    assert "log_std" not in state.params["actor"]["params"]
     assert all(np.all(np.isfinite(v)) for v in metrics.values())
+    np.testing.assert_allclose(metrics["entropy"][0], np.log(5.0), atol=2e-3)
+    np.testing.assert_array_less(metrics["first_ratio_deviation"], 1e-5)
     np.testing.assert_array_equal(metrics["episode_length"], 26.0)
     returns = metrics["return"]  # (200,) mean team return of each update's episodes
     assert returns[-20:].mean() > returns[:20].mean() + 2.0, returns

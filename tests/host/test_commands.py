@@ -5,6 +5,7 @@ that is not the UAV world trains, evaluates and loads through the commands."""
 import json
 
 import jax
+import numpy as np
 import pytest
 
 from jaxuav.policy import Policy
@@ -58,7 +59,7 @@ def test_bad_arguments_exit_2_naming_the_argument(cli, tmp_path, capsys, command
 
 
 @pytest.mark.parametrize("env_id", [
-    "Rendezvous-v0", pytest.param("MPE-simple-spread-v3", marks=pytest.mark.slow)])
+    "Rendezvous-v0", pytest.param("MPE-simple-spread-discrete-v3", marks=pytest.mark.slow)])
 def test_a_registered_env_trains_evaluates_and_loads_through_the_commands(cli, tmp_path,
                                                                           env_id):
     run = tmp_path / "run"
@@ -79,3 +80,10 @@ def test_a_registered_env_trains_evaluates_and_loads_through_the_commands(cli, t
     action, _ = policy.act(obs, policy.init_hidden(env.num_agents),
                            jax.numpy.ones(env.num_agents, bool))
     assert action.shape == (env.num_agents, env.action_size)
+    # MPE's discrete moves: a categorical actor, whose decision is a one-hot row per agent.
+    categorical = env.action_spec(policy.config.env_params()).categorical
+    assert categorical == (env_id == "MPE-simple-spread-discrete-v3")
+    assert policy.spec.head == ("categorical" if categorical else "gaussian")
+    if categorical:
+        np.testing.assert_array_equal(np.sort(np.asarray(action), -1)[:, :-1], 0.0)
+        np.testing.assert_array_equal(np.asarray(action).sum(-1), 1.0)
