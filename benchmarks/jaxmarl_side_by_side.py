@@ -4,13 +4,16 @@ learning curves on equal env steps.
 JaxMARL's own training script (a JaxMARL checkout's `baselines/MAPPO/mappo_rnn_mpe.py`, or
 `baselines/IPPO/ippo_ff_mpe.py` for the feed-forward case, each with its config file's
 defaults) against jaxuav at the same sizes: 16 envs, 128-step rollouts, 4 epochs x 4
-minibatches, tanh; MAPPO-RNN: FC and GRU of 128, a centralised critic, whole-rollout BPTT as
+minibatches; MAPPO-RNN: FC and GRU of 128, a centralised critic, whole-rollout BPTT as
 JaxMARL trains; IPPO-FF: no RNN, two layers of 64 (rnn_size 0), a critic per agent on its own
 observation.
 --env mpe runs jaxuav's trainer on JaxMARL's own MPE simple_spread with its 5 discrete moves
 (3 agents, through `from_jaxmarl`, registry id MPE-simple-spread-discrete-v3), as JaxMARL's
 scripts train it: the same env and the same action head (a categorical over the moves), so
-only the trainers differ. --env mpe-continuous runs it with continuous actions instead
+only the trainers differ. Its 26-step limit is a termination, as JaxMARL's GAE treats it, and
+the networks are JaxMARL's: ReLU and a gradient clip per network for MAPPO-RNN (its
+ACTIVATION setting is unused there), one tanh network clipped as a whole for IPPO-FF.
+--env mpe-continuous runs it with continuous actions instead
 (MPE-simple-spread-v3, a Gaussian over the env's 5-vector, the same physics; JaxMARL's side
 stays discrete), --env uav on jaxuav's own UAV env with 3 UAVs.
 
@@ -127,8 +130,13 @@ def jaxuav_case(env: str, recurrent: bool, jaxmarl_config: dict | None = None) -
         case = dict(BASE, **dict(JAXMARL_SIZES, rnn="none", critic="local", fc_size=64,
                                  rnn_size=0), chunk_length=0)
     if env in MPE:
+        # JaxMARL's scripts treat MPE's step limit as terminal (their GAE bootstraps past no
+        # done); its MAPPO-RNN networks are ReLU whatever its config's ACTIVATION says, with
+        # an optimizer (and a gradient clip) per network; its IPPO-FF is one tanh network.
         case.pop("env.num_uavs")
-        case.update({"env.id": MPE[env], "activation": "tanh"})
+        case.update({"env.id": MPE[env], "env.time_limit": "terminate",
+                     "activation": "relu" if recurrent else "tanh",
+                     "grad_clip": "separate" if recurrent else "joint"})
     if jaxmarl_config:
         case.update(lr=jaxmarl_config["LR"], ent_coef=jaxmarl_config["ENT_COEF"],
                     anneal_lr=str(bool(jaxmarl_config["ANNEAL_LR"])).lower())

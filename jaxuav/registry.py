@@ -176,14 +176,18 @@ def _uav_report(stats, env, params):
 
 
 def _simple_spread(num_agents: int = 3, num_landmarks: int = 3, local_ratio: float = 0.5,
-                   action_type: str = "Continuous"):
+                   action_type: str = "Continuous", time_limit: str = "truncate"):
     """JaxMARL's MPE simple_spread on the contract, with continuous actions or ("Discrete")
-    its 5 discrete moves."""
+    its 5 discrete moves; time_limit "terminate": its 26-step limit ends an episode as a
+    termination (the fixed-horizon task, as JaxMARL's baselines train it), "truncate": values
+    bootstrap past it."""
     from jaxuav.adapters.jaxmarl import make_jaxmarl
 
-    return make_jaxmarl("MPE_simple_spread_v3", action_type=action_type,
-                        num_agents=num_agents, num_landmarks=num_landmarks,
-                        local_ratio=local_ratio)
+    if action_type not in ("Continuous", "Discrete"):
+        raise ValueError(f"action_type: {action_type!r} is not one of Continuous, Discrete")
+    return make_jaxmarl("MPE_simple_spread_v3", time_limit=time_limit,
+                        action_type=action_type, num_agents=num_agents,
+                        num_landmarks=num_landmarks, local_ratio=local_ratio)
 
 
 _UAV = dict(make=UAVEnv, report=_uav_report, viewer="jaxuav.envs.uav.viewer:draw_episodes",

@@ -139,6 +139,9 @@ class JaxMARLContractState:
     crashed: jax.Array  # (N,) bool, always False, likewise
 
 
+TIME_LIMITS = ("truncate", "terminate")
+
+
 class JaxMARLContractEnv:
     """A JaxMARL env on the jaxuav contract; build it with `from_jaxmarl`.
 
@@ -158,7 +161,11 @@ class JaxMARLContractEnv:
           agent's one-hot id.
     done_i: the JaxMARL env's dones[agent_i] or the episode ended (dones["__all__"]). An ended
     episode is truncated when the JaxMARL env has `max_steps` and its state a `step` counter
-    that has reached it (MPE, SMAX, Overcooked), else terminated. Agents never arrive or crash
+    that has reached it (MPE, SMAX, Overcooked), else terminated. time_limit "terminate"
+    reports the step limit as a termination instead: the task is then the fixed-horizon
+    return, with no value after the limit, as JaxMARL's own baselines train it (their GAE
+    treats every done as terminal); "truncate" (the default) bootstraps from the final
+    observation, since the limit is not in the observation (Pardo et al. 2018). Agents never arrive or crash
     and stay active until the episode ends; there are no episode metrics. Params are the
     JaxMARL env's own (fixed on the object): `default_params` is the empty pytree ().
 
@@ -168,9 +175,14 @@ class JaxMARLContractEnv:
 
     reward_components = ("reward",)
 
-    def __init__(self, env: JaxMARLEnv, made: tuple | None = None):
+    def __init__(self, env: JaxMARLEnv, made: tuple | None = None,
+                 time_limit: str = "truncate"):
+        if time_limit not in TIME_LIMITS:
+            raise ValueError(f"time_limit: {time_limit!r} is not one of {', '.join(TIME_LIMITS)}")
         self.env = env
-        self.made = made  # (name, sorted kwargs) when made by `make_jaxmarl`: equal if equal
+        self.time_limit = time_limit
+        # (name, sorted kwargs, time_limit) when made by `make_jaxmarl`: equal if equal
+        self.made = made if made is None else (*made, time_limit)
         self.agents = list(env.agents)
         self.num_agents = len(self.agents)
         obs_spaces = [env.observation_space(agent) for agent in self.agents]
@@ -208,11 +220,12 @@ class JaxMARLContractEnv:
         self._max_steps = getattr(env, "max_steps", None)
 
     def __eq__(self, other):  # the same made env, or the same wrapped env object
-        return type(other) is type(self) and (other.env is self.env or (
-            self.made is not None and other.made == self.made))
+        return type(other) is type(self) and (
+            (other.env is self.env and other.time_limit == self.time_limit)
+            or (self.made is not None and other.made == self.made))
 
     def __hash__(self):
-        return hash((type(self).__name__, self.made or id(self.env)))
+        return hash((type(self).__name__, self.made or (id(self.env), self.time_limit)))
 
     @property
     def default_params(self) -> tuple:
@@ -263,7 +276,8 @@ class JaxMARLContractEnv:
         actions = self._actions(action)
         obs, env_state, rewards, dones, _ = self.env.step_env(key, state.env_state, actions)
         ended = jnp.asarray(dones["__all__"], bool)
-        at_limit = (self._max_steps is not None and hasattr(env_state, "step")
+        at_limit = (self.time_limit == "truncate" and self._max_steps is not None
+                    and hasattr(env_state, "step")
                     and env_state.step >= self._max_steps)
         truncated = ended & at_limit
         team = jnp.mean(jnp.stack([rewards[agent] for agent in self.agents]).astype(jnp.float32))
@@ -287,22 +301,24 @@ class JaxMARLContractEnv:
                     zip(self.agents, self._action_low, self._action_high))}
 
 
-def from_jaxmarl(env: JaxMARLEnv) -> JaxMARLContractEnv:
+def from_jaxmarl(env: JaxMARLEnv, time_limit: str = "truncate") -> JaxMARLContractEnv:
     """An env of the jaxuav contract running the JaxMARL env `env` (Box observation spaces;
     Box action spaces with finite bounds, or Discrete ones), e.g.
-    jaxmarl.make("MPE_simple_spread_v3") (discrete moves) or with action_type="Continuous".
-    Train it with make_train(config, env, env.default_params)."""
+    jaxmarl.make("MPE_simple_spread_v3") (discrete moves) or with action_type="Continuous";
+    time_limit: how its step limit ends an episode, "truncate" or "terminate"
+    (`JaxMARLContractEnv`). Train it with make_train(config, env, env.default_params)."""
     if not isinstance(env, JaxMARLEnv):
         raise TypeError(f"from_jaxmarl needs a jaxmarl MultiAgentEnv, got {type(env).__name__}")
-    return JaxMARLContractEnv(env)
+    return JaxMARLContractEnv(env, time_limit=time_limit)
 
 
-def make_jaxmarl(name: str, **kwargs) -> JaxMARLContractEnv:
-    """`from_jaxmarl(jaxmarl.make(name, **kwargs))`, equal to any other env made with the same
-    name and kwargs (so compiled programs keyed on the env are shared); a clear error names the
-    extra to install when JaxMARL is missing."""
+def make_jaxmarl(name: str, time_limit: str = "truncate", **kwargs) -> JaxMARLContractEnv:
+    """`from_jaxmarl(jaxmarl.make(name, **kwargs), time_limit)`, equal to any other env made
+    with the same name, kwargs and time_limit (so compiled programs keyed on the env are
+    shared); a clear error names the extra to install when JaxMARL is missing."""
     try:
         import jaxmarl
     except ImportError as err:
         raise ImportError(f"{name} needs JaxMARL: pip install 'jaxuav[jaxmarl]'") from err
-    return JaxMARLContractEnv(jaxmarl.make(name, **kwargs), (name, tuple(sorted(kwargs.items()))))
+    return JaxMARLContractEnv(jaxmarl.make(name, **kwargs), (name, tuple(sorted(kwargs.items()))),
+                              time_limit)

@@ -73,6 +73,11 @@ class PPOConfig:
     ent_coef: float = 0.0  # sigma in eq. 5 (the paper: 0.1, see configs/paper.toml)
     vf_coef: float = 0.5
     max_grad_norm: float = 0.5
+    # joint: one global norm over the actor's and the critic's gradients together; separate:
+    # each network's gradient clipped to max_grad_norm on its own, as the MAPPO reference code
+    # and JaxMARL's MAPPO do (an optimizer per network), so that a large value-loss gradient
+    # does not shrink the policy's step
+    grad_clip: Literal["joint", "separate"] = "joint"
     normalize_advantages: bool = True
 
 

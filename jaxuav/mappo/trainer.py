@@ -44,10 +44,17 @@ def seed_keys(config: Config) -> jax.Array:
 
 
 def make_optimizer(config: Config) -> optax.GradientTransformation:
+    """Adam after clipping by global norm, over params {"actor": ..., "critic": ...}: their
+    gradients together (grad_clip "joint") or each network's alone ("separate"; Adam is
+    per parameter, so this is an optimizer per network, as MAPPO's reference code has)."""
     steps = config.num_updates * config.update_epochs * config.num_minibatches
     lr = optax.linear_schedule(config.lr, 0.0, steps) if config.anneal_lr else config.lr
-    return optax.chain(optax.clip_by_global_norm(config.max_grad_norm),
-                       optax.adam(lr, eps=1e-5))
+    clip = optax.clip_by_global_norm(config.max_grad_norm)
+    if config.grad_clip == "separate":
+        clip = optax.multi_transform({"actor": clip, "critic": clip},
+                                     lambda params: {k: jax.tree.map(lambda _: k, v)
+                                                     for k, v in params.items()})
+    return optax.chain(clip, optax.adam(lr, eps=1e-5))
 
 
 class Trainer:

@@ -219,6 +219,36 @@ def test_agents_with_different_observation_sizes_are_zero_padded():
     assert env.global_state(state, ()).shape == (len(sizes), env.global_state_size)
 
 
+def test_the_step_limit_truncates_or_terminates_as_asked():
+    """MPE's step limit ends an episode as a truncation (values bootstrap past it) by default,
+    and as a termination with time_limit "terminate" (the fixed-horizon task, as JaxMARL's
+    baselines train it); envs that differ in it are different envs, and a wrong value names
+    the key."""
+    from jaxuav.config import ConfigError
+    from jaxuav.registry import make_env
+
+    marl = jaxmarl.make("MPE_simple_spread_v3")
+    moves = jax.numpy.zeros((3, 5)).at[:, 0].set(1.0)
+    for time_limit in ("truncate", "terminate"):
+        env = from_jaxmarl(marl, time_limit)
+        _, state = env.reset(jax.random.key(0), ())
+        last = state.replace(env_state=state.env_state.replace(step=marl.max_steps))
+        *_, done, info = env.step(jax.random.key(1), last, moves, ())
+        assert bool(info["truncated"]) == (time_limit == "truncate")
+        assert bool(info["terminated"]) == (time_limit == "terminate") and done.all()
+        *_, info = env.step(jax.random.key(1), state, moves, ())  # mid-episode: neither
+        assert not info["truncated"] and not info["terminated"]
+    assert from_jaxmarl(marl, "terminate") != from_jaxmarl(marl)
+    made = [make_env(load(None, ["env.id=MPE-simple-spread-discrete-v3", *extra]))
+            for extra in ([], ["env.time_limit=terminate"], ["env.time_limit=terminate"])]
+    assert made[0] != made[1] and made[1] == made[2] and hash(made[1]) == hash(made[2])
+    with pytest.raises(ConfigError, match="env.time_limit: 'stop' is not one of truncate, "
+                                          "terminate"):
+        make_env(load(None, ["env.id=MPE-simple-spread-discrete-v3", "env.time_limit=stop"]))
+    with pytest.raises(ConfigError, match="env.action_type: 'Foo' is not one of Continuous"):
+        make_env(load(None, ["env.id=MPE-simple-spread-v3", "env.action_type=Foo"]))
+
+
 def test_bad_inputs_raise(uav):
     env, params = uav
     with pytest.raises(TypeError, match="raw env"):

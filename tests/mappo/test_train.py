@@ -26,6 +26,42 @@ def smoke(*overrides):
     return load(SMOKE, list(overrides))
 
 
+def test_separate_gradient_clipping_is_an_optimizer_per_network():
+    """grad_clip "separate": the actor's and the critic's gradients each clipped to
+    max_grad_norm on its own, then Adam: step for step what two optimizers (one per network,
+    as MAPPO's reference code and JaxMARL's MAPPO have) give; "joint" clips them together,
+    so a large critic gradient shrinks the actor's step, and differs."""
+    import optax
+
+    from jaxuav.mappo.trainer import make_optimizer
+
+    overrides = ["max_grad_norm=0.5", "anneal_lr=false", "lr=0.01"]
+    params = {"actor": {"w": jnp.zeros(3)}, "critic": {"w": jnp.zeros(2), "b": jnp.zeros(())}}
+    keys = jax.random.split(jax.random.key(0), 5)
+    grads = [{"actor": {"w": 0.1 * jax.random.normal(k, (3,))},
+              "critic": {"w": 20.0 * jax.random.normal(k, (2,)), "b": jnp.float32(5.0)}}
+             for k in keys]
+
+    def run(opt, params, grads):
+        state, out = opt.init(params), []
+        for g in grads:
+            update, state = opt.update(g, state, params)
+            params = optax.apply_updates(params, update)
+            out.append(params)
+        return out
+
+    each = optax.chain(optax.clip_by_global_norm(0.5), optax.adam(0.01, eps=1e-5))
+    per_network = {k: run(each, params[k], [g[k] for g in grads]) for k in params}
+    separate = run(make_optimizer(smoke(*overrides, "grad_clip=separate")), params, grads)
+    joint = run(make_optimizer(smoke(*overrides)), params, grads)
+    for t in range(len(grads)):
+        for k in params:
+            for name in params[k]:
+                np.testing.assert_allclose(separate[t][k][name], per_network[k][t][name],
+                                           rtol=1e-6)
+    assert not np.allclose(joint[-1]["actor"]["w"], separate[-1]["actor"]["w"], rtol=1e-3)
+
+
 @pytest.mark.parametrize("cell,rnn,chunk,extra", [
     # (With rnn=none the cell is unused: one such case covers both cells.)
     # The quick loop keeps the default architecture and the conditioned case; the other
