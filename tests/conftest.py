@@ -30,6 +30,15 @@ import subprocess
 import sys
 from pathlib import Path
 
+# The suite's interpreters (two workers, and the ~100 subprocesses its tests start) import the
+# same modules, about 4,400 of the 20,000 installed (a quarter of the sources): each module's
+# bytecode is written by the first to import it and read by the rest, even where the
+# environment says not to write any (PYTHONDONTWRITEBYTECODE, under which every interpreter
+# would compile all it imports again: 8 s instead of 3.5 s to import jaxuav.train). Compiling
+# every installed module ahead (uv's --compile-bytecode) cost 83 s of CPU (benchmarks/RESULTS.md).
+os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+sys.dont_write_bytecode = False
+
 # Keep XLA's CPU thread pool small on CI-sized machines (2 cores) unless the caller says otherwise.
 DEFAULT_FLAGS = "--xla_cpu_multi_thread_eigen=false"
 TEST_FLAGS = (DEFAULT_FLAGS + " --xla_backend_optimization_level=0"
