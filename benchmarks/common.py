@@ -25,9 +25,11 @@ def cpu() -> dict:
 
 
 def machine() -> dict:
+    """Where the figures come from; XLA_FLAGS too, since a flag such as
+    --xla_cpu_max_isa=AVX2 changes the code XLA emits for this CPU."""
     return {"platform": platform.platform(), "processor": platform.processor(), **cpu(),
             "cpu_count": os.cpu_count(), "jax": jax.__version__,
-            "device": str(jax.devices()[0])}
+            "device": str(jax.devices()[0]), "xla_flags": os.environ.get("XLA_FLAGS", "")}
 
 
 def compile_and_time(jitted, args: tuple, repeats: int) -> tuple[float, float]:
