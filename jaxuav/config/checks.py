@@ -41,6 +41,12 @@ def problems(c: Config, env_ok: bool = True) -> list[str]:
     need(c.max_grad_norm > 0, f"max_grad_norm: must be > 0, got {c.max_grad_norm}")
     need(c.weights_concentration > 0,
          f"weights_concentration: must be > 0, got {c.weights_concentration}")
+    need(0 <= c.weights_corners <= 1,
+         f"weights_corners: the share of episodes at a corner must be in [0, 1], got "
+         f"{c.weights_corners}")
+    need(not c.weights_corners or c.weights_distribution == "dirichlet",
+         f"weights_corners: corners of the simplex are drawn with weights_distribution = "
+         f"\"dirichlet\", got \"{c.weights_distribution}\"")
     need(c.objective_scale == "none" or c.vector_critic,
          f"objective_scale: \"{c.objective_scale}\" scales each reward component's "
          f"advantage, which needs the vector critic (weights = \"conditioned\" or "

@@ -91,6 +91,7 @@ class MORLConfig:
     weights: Literal["fixed", "conditioned"] = "fixed"
     weights_distribution: Literal["dirichlet", "box"] = "dirichlet"
     weights_concentration: float = 1.0  # Dirichlet concentration; 1.0: uniform on the simplex
+    weights_corners: float = 0.0  # dirichlet: share of episodes at a corner of the simplex
     weights_low: tuple[float, ...] = ()  # box: lower bounds, one per reward component
     weights_high: tuple[float, ...] = ()  # box: upper bounds
     value_head: Literal["auto", "scalar", "vector"] = "auto"  # auto: vector when conditioned

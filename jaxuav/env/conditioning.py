@@ -35,19 +35,32 @@ class WeightDistribution:
         (concentration 1: uniform on the simplex; larger: nearer its centre; smaller: nearer
         its corners and edges);
     kind "box": each ω_r uniform in [low_r, high_r] (not normalised).
+    corners: with "dirichlet", the share of episodes whose ω is a corner of the simplex (one
+        objective alone, each corner equally likely) instead of a Dirichlet draw. A Dirichlet
+        never draws a corner exactly, and what a policy should do there can differ from what
+        it does anywhere near it (with nothing but safety to weigh, not flying is best; any
+        weight on time or coverage pays for flying), so the front's ends are trained only if
+        they are drawn. 0 (the default) draws exactly as before.
     """
 
     kind: Literal["dirichlet", "box"] = "dirichlet"
     concentration: float = 1.0
     low: tuple = ()
     high: tuple = ()
+    corners: float = 0.0
 
     def sample(self, key: jax.Array, size: int) -> jax.Array:
         """(size,) float32 weights."""
-        if self.kind == "dirichlet":
+        if self.kind == "box":
+            low, high = jnp.asarray(self.low, jnp.float32), jnp.asarray(self.high, jnp.float32)
+            return jax.random.uniform(key, (size,), jnp.float32, low, high)
+        if not self.corners:
             return jax.random.dirichlet(key, jnp.full((size,), self.concentration, jnp.float32))
-        low, high = jnp.asarray(self.low, jnp.float32), jnp.asarray(self.high, jnp.float32)
-        return jax.random.uniform(key, (size,), jnp.float32, low, high)
+        k_mix, k_corner, k_draw = jax.random.split(key, 3)
+        drawn = jax.random.dirichlet(k_draw, jnp.full((size,), self.concentration, jnp.float32))
+        corner = jax.nn.one_hot(jax.random.randint(k_corner, (), 0, size), size,
+                                dtype=jnp.float32)
+        return jnp.where(jax.random.bernoulli(k_mix, self.corners), corner, drawn)
 
 
 @struct.dataclass

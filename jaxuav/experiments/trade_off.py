@@ -422,6 +422,9 @@ def _check(records: dict, group: list, cell) -> dict:
     return {"1x": text(one), "2x": text(two)}
 
 
+CORNERS_DRAWN = "ω near the corners as relative importance, a quarter at the corners, 4x steps"
+
+
 class TradeOffProgressInTime(TradeOff):
     """The same front and methods with the progress term counted in r_time
     (env.progress_in_time): the objectives the trade-off experiment's findings point to.
@@ -443,6 +446,10 @@ class TradeOffProgressInTime(TradeOff):
     # seeds none of them learnt both ends (hover, survey), which one network reading ω as
     # three inputs among a hundred may find hard to tell apart: the last method is the
     # corner-drawn one with ω also scaling and shifting every FC layer's features (FiLM).
+    # FiLM changed nothing; what every method missed is one end of the front, the hover at
+    # safety only, an exact corner of the simplex that a Dirichlet never draws (any weight
+    # on time or coverage pays for flying): the last method draws each corner exactly in a
+    # twelfth of its episodes (a quarter at the three corners).
     methods = {"ω near the corners as relative importance, 4x steps, filter in training": [
                    *METHODS["ω near the corners"], "objective_scale=batch",
                    "total_timesteps=4000000", "shield=train"],
@@ -454,10 +461,15 @@ class TradeOffProgressInTime(TradeOff):
                **{m: METHODS[m] for m in QUICK_METHODS},
                "ω near the corners as relative importance through FiLM, 4x steps": [
                    *METHODS["ω near the corners"], "objective_scale=batch",
-                   "total_timesteps=4000000", "conditioning=film"]}
-    ablations = {**TradeOff.ablations, "ω through FiLM (conditioning = film)": (
-        "ω near the corners as relative importance through FiLM, 4x steps",
-        "ω near the corners as relative importance, 4x steps")}
+                   "total_timesteps=4000000", "conditioning=film"],
+               CORNERS_DRAWN: [*METHODS["ω near the corners"], "objective_scale=batch",
+                               "total_timesteps=4000000", "weights_corners=0.25"]}
+    ablations = {**TradeOff.ablations,
+                 "ω through FiLM (conditioning = film)": (
+                     "ω near the corners as relative importance through FiLM, 4x steps",
+                     "ω near the corners as relative importance, 4x steps"),
+                 "the corners drawn (weights_corners = 0.25)": (
+                     CORNERS_DRAWN, "ω near the corners as relative importance, 4x steps")}
     quick_methods = QUICK_METHODS[1:]  # --quick: the code paths are the trade-off's own
     check = CHECK[:1]
     objectives = ["env.progress_in_time=true"]

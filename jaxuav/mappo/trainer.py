@@ -180,7 +180,7 @@ class Trainer:
 
 def weight_distribution(config: Config) -> WeightDistribution:
     return WeightDistribution(config.weights_distribution, config.weights_concentration,
-                              config.weights_low, config.weights_high)
+                              config.weights_low, config.weights_high, config.weights_corners)
 
 
 def rollout_metrics(info: dict, env) -> dict:

@@ -65,6 +65,27 @@ def test_box_distribution_stays_in_its_box():
     assert w[:, 1].std() > 0.2  # really spread over [0, 1]
 
 
+def test_a_share_of_episodes_draws_the_corners_and_none_without_it():
+    keys = jax.random.split(jax.random.key(0), 4000)
+    draw = jax.vmap(lambda d, k: d.sample(k, 3), (None, 0))
+    w = np.asarray(draw(WeightDistribution(concentration=0.3, corners=0.25), keys))
+    corner = np.isclose(w.max(1), 1.0) & np.isclose(np.sort(w, 1)[:, :2], 0.0).all(1)
+    assert 0.22 < corner.mean() < 0.28  # exactly one objective in about a quarter
+    counts = np.bincount(w[corner].argmax(1), minlength=3)
+    assert counts.min() > 0.25 * corner.sum()  # each corner about a third of them
+    assert np.allclose(w.sum(1), 1.0, atol=1e-5) and np.all(w >= 0)
+    plain = np.asarray(draw(WeightDistribution(concentration=0.3), keys))
+    assert not np.any(plain.max(1) == 1.0)  # a Dirichlet alone never draws one exactly
+    # the default draws exactly what it drew before the option existed
+    np.testing.assert_array_equal(plain, np.asarray(jax.vmap(lambda k: jax.random.dirichlet(
+        k, jnp.full((3,), 0.3, jnp.float32)))(keys)))
+    with pytest.raises(ConfigError, match="weights_corners: .* in \\[0, 1\\]"):
+        smoke("weights=conditioned", "weights_corners=1.5")
+    with pytest.raises(ConfigError, match="weights_corners: .*dirichlet"):
+        smoke("weights=conditioned", "weights_distribution=box", "weights_low=[0, 0, 0]",
+              "weights_high=[1, 1, 1]", "weights_corners=0.2")
+
+
 # ---------------------------------------------------------------- the vector critic's GAE
 def numpy_gae(rewards, values, next_values, terminated, ends, gamma, lam):
     adv, out = np.zeros_like(values[0]), np.zeros_like(values)
