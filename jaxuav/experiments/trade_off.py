@@ -423,6 +423,7 @@ def _check(records: dict, group: list, cell) -> dict:
 
 
 CORNERS_DRAWN = "ω near the corners as relative importance, a quarter at the corners, 4x steps"
+LARGER = "ω near the corners as relative importance, a larger network, 4x steps"
 
 
 class TradeOffProgressInTime(TradeOff):
@@ -449,7 +450,11 @@ class TradeOffProgressInTime(TradeOff):
     # FiLM changed nothing; what every method missed is one end of the front, the hover at
     # safety only, an exact corner of the simplex that a Dirichlet never draws (any weight
     # on time or coverage pays for flying): the last method draws each corner exactly in a
-    # twelfth of its episodes (a quarter at the three corners).
+    # twelfth of its episodes (a quarter at the three corners). It did not learn the hover
+    # either (a landed UAV's penalties stop, so flying home safely costs little there); what
+    # stays short everywhere is the time first, so the last has twice the width and depth
+    # of features (FC 256, LSTM 128), in case one network of the default size cannot hold
+    # every ω's behaviour.
     methods = {"ω near the corners as relative importance, 4x steps, filter in training": [
                    *METHODS["ω near the corners"], "objective_scale=batch",
                    "total_timesteps=4000000", "shield=train"],
@@ -463,13 +468,17 @@ class TradeOffProgressInTime(TradeOff):
                    *METHODS["ω near the corners"], "objective_scale=batch",
                    "total_timesteps=4000000", "conditioning=film"],
                CORNERS_DRAWN: [*METHODS["ω near the corners"], "objective_scale=batch",
-                               "total_timesteps=4000000", "weights_corners=0.25"]}
+                               "total_timesteps=4000000", "weights_corners=0.25"],
+               LARGER: [*METHODS["ω near the corners"], "objective_scale=batch",
+                        "total_timesteps=4000000", "fc_size=256", "rnn_size=128"]}
     ablations = {**TradeOff.ablations,
                  "ω through FiLM (conditioning = film)": (
                      "ω near the corners as relative importance through FiLM, 4x steps",
                      "ω near the corners as relative importance, 4x steps"),
                  "the corners drawn (weights_corners = 0.25)": (
-                     CORNERS_DRAWN, "ω near the corners as relative importance, 4x steps")}
+                     CORNERS_DRAWN, "ω near the corners as relative importance, 4x steps"),
+                 "a larger network (FC 256, LSTM 128 against 128 and 64)": (
+                     LARGER, "ω near the corners as relative importance, 4x steps")}
     quick_methods = QUICK_METHODS[1:]  # --quick: the code paths are the trade-off's own
     check = CHECK[:1]
     objectives = ["env.progress_in_time=true"]
