@@ -424,6 +424,7 @@ def _check(records: dict, group: list, cell) -> dict:
 
 CORNERS_DRAWN = "ω near the corners as relative importance, a quarter at the corners, 4x steps"
 LARGER = "ω near the corners as relative importance, a larger network, 4x steps"
+EDGE_ONLY = "ω on the time-safety edge only (a diagnostic), relative importance, 4x steps"
 
 
 class TradeOffProgressInTime(TradeOff):
@@ -454,7 +455,11 @@ class TradeOffProgressInTime(TradeOff):
     # either (a landed UAV's penalties stop, so flying home safely costs little there); what
     # stays short everywhere is the time first, so the last has twice the width and depth
     # of features (FC 256, LSTM 128), in case one network of the default size cannot hold
-    # every ω's behaviour.
+    # every ω's behaviour. It changed nothing either, and every method stays slower at time
+    # first than the fixed policies near it. The last is a diagnostic of interference: one
+    # network for the time-safety edge alone (α, β uniform in [0, 1], no coverage weight),
+    # which should fly home as fast as those fixed policies if learning the surveys is what
+    # slows the conditioned ones down (by construction it does not survey).
     methods = {"ω near the corners as relative importance, 4x steps, filter in training": [
                    *METHODS["ω near the corners"], "objective_scale=batch",
                    "total_timesteps=4000000", "shield=train"],
@@ -470,7 +475,10 @@ class TradeOffProgressInTime(TradeOff):
                CORNERS_DRAWN: [*METHODS["ω near the corners"], "objective_scale=batch",
                                "total_timesteps=4000000", "weights_corners=0.25"],
                LARGER: [*METHODS["ω near the corners"], "objective_scale=batch",
-                        "total_timesteps=4000000", "fc_size=256", "rnn_size=128"]}
+                        "total_timesteps=4000000", "fc_size=256", "rnn_size=128"],
+               EDGE_ONLY: ["weights=conditioned", "weights_distribution=box",
+                           "weights_low=[0,0,0]", "weights_high=[1,1,0]",
+                           "objective_scale=batch", "total_timesteps=4000000"]}
     ablations = {**TradeOff.ablations,
                  "ω through FiLM (conditioning = film)": (
                      "ω near the corners as relative importance through FiLM, 4x steps",
