@@ -54,6 +54,9 @@ def problems(c: Config, env_ok: bool = True) -> list[str]:
     need(c.network.conditioning == "input" or c.weights == "conditioned",
          f"conditioning: \"{c.network.conditioning}\" is how a weight-conditioned network "
          f"reads ω; it needs weights = \"conditioned\", got weights = \"{c.weights}\"")
+    need(c.network.expert_temperature > 0,
+         f"expert_temperature: the experts' gate softmax(ω / expert_temperature) needs a "
+         f"value > 0, got {c.network.expert_temperature}")
     need(c.chunk_length >= 0, f"chunk_length: must be >= 0 (0: the whole rollout), "
                               f"got {c.chunk_length}")
     need(c.network.frames >= 1, f"frames: must be >= 1 (1: no frame stacking), got "

@@ -52,8 +52,13 @@ class NetworkConfig:
     #   (zeros before an episode's first step); > 1 needs rnn = "none" (memory without a
     #   recurrent layer, the usual baseline for one)
     # How weight-conditioned networks read ω: input: as more input entries; film: also as a
-    #   scale and shift of each FC layer's features (`jaxuav.networks.actor_critic.Torso`)
-    conditioning: Literal["input", "film"] = "input"
+    #   scale and shift of each FC layer's features (`jaxuav.networks.actor_critic.Torso`);
+    #   experts: one actor and one critic per objective, each reading ω as input, their
+    #   outputs mixed by the fixed gate softmax(ω / expert_temperature) (a mixture of experts
+    #   gated by ω, `jaxuav.networks.actor_critic`; about K times the compute for K objectives)
+    conditioning: Literal["input", "film", "experts"] = "input"
+    expert_temperature: float = 0.1  # small: each ω flies nearly with the expert of its
+    #   largest weight; large: every expert alike
 
 
 @dataclass(frozen=True)

@@ -425,6 +425,7 @@ def _check(records: dict, group: list, cell) -> dict:
 CORNERS_DRAWN = "ω near the corners as relative importance, a quarter at the corners, 4x steps"
 LARGER = "ω near the corners as relative importance, a larger network, 4x steps"
 EDGE_ONLY = "ω on the time-safety edge only (a diagnostic), relative importance, 4x steps"
+EXPERTS = "ω near the corners as relative importance, an expert per objective, 4x steps"
 
 
 class TradeOffProgressInTime(TradeOff):
@@ -459,7 +460,10 @@ class TradeOffProgressInTime(TradeOff):
     # first than the fixed policies near it. The last is a diagnostic of interference: one
     # network for the time-safety edge alone (α, β uniform in [0, 1], no coverage weight),
     # which should fly home as fast as those fixed policies if learning the surveys is what
-    # slows the conditioned ones down (by construction it does not survey).
+    # slows the conditioned ones down (by construction it does not survey). It did, so the
+    # last method keeps one policy for every ω but gives each objective its own actor and
+    # critic, gated by ω (conditioning=experts: a mixture of experts with a fixed gate, so the
+    # survey and the flight home need not share parameters).
     methods = {"ω near the corners as relative importance, 4x steps, filter in training": [
                    *METHODS["ω near the corners"], "objective_scale=batch",
                    "total_timesteps=4000000", "shield=train"],
@@ -478,7 +482,9 @@ class TradeOffProgressInTime(TradeOff):
                         "total_timesteps=4000000", "fc_size=256", "rnn_size=128"],
                EDGE_ONLY: ["weights=conditioned", "weights_distribution=box",
                            "weights_low=[0,0,0]", "weights_high=[1,1,0]",
-                           "objective_scale=batch", "total_timesteps=4000000"]}
+                           "objective_scale=batch", "total_timesteps=4000000"],
+               EXPERTS: [*METHODS["ω near the corners"], "objective_scale=batch",
+                         "total_timesteps=4000000", "conditioning=experts"]}
     ablations = {**TradeOff.ablations,
                  "ω through FiLM (conditioning = film)": (
                      "ω near the corners as relative importance through FiLM, 4x steps",
@@ -486,7 +492,9 @@ class TradeOffProgressInTime(TradeOff):
                  "the corners drawn (weights_corners = 0.25)": (
                      CORNERS_DRAWN, "ω near the corners as relative importance, 4x steps"),
                  "a larger network (FC 256, LSTM 128 against 128 and 64)": (
-                     LARGER, "ω near the corners as relative importance, 4x steps")}
+                     LARGER, "ω near the corners as relative importance, 4x steps"),
+                 "an expert per objective gated by ω (conditioning = experts)": (
+                     EXPERTS, "ω near the corners as relative importance, 4x steps")}
     quick_methods = QUICK_METHODS[1:]  # --quick: the code paths are the trade-off's own
     check = CHECK[:1]
     objectives = ["env.progress_in_time=true"]

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 
 from jaxuav.config import NetworkConfig
 from jaxuav.networks import Actor, ActorSpec, Critic, initial_hidden
-from jaxuav.networks.actor_critic import normal, one_hot_categorical
+from jaxuav.networks.actor_critic import normal, num_experts, one_hot_categorical
 from jaxuav.networks.recurrent import hidden_width
 
 
@@ -103,7 +103,8 @@ def actor_spec(network: NetworkConfig, obs_size: int, action_size: int, num_weig
                      fc_size=network.fc_size, rnn_size=network.rnn_size,
                      activation=network.activation, init_log_std=network.init_log_std,
                      num_weights=num_weights, frames=network.frames,
-                     conditioning=network.conditioning, head=head)
+                     conditioning=network.conditioning, head=head,
+                     expert_temperature=network.expert_temperature)
 
 
 def action_head(env, env_params) -> str:
@@ -123,13 +124,17 @@ def make_agent(network: NetworkConfig, num_agents: int, action_size: int, obs_si
     actor_cell, critic_cell = _cells(network)
     common = dict(fc_size=network.fc_size, rnn_size=network.rnn_size,
                   activation=network.activation, num_weights=num_weights,
-                  conditioning=network.conditioning)
+                  conditioning=network.conditioning,
+                  expert_temperature=network.expert_temperature)
+    experts = num_experts(network.conditioning, num_weights)
     return Agent(
         actor=Actor(action_size=action_size, cell=actor_cell,
                     init_log_std=network.init_log_std, head=head, **common),
         critic=Critic(cell=critic_cell, num_values=num_values, **common),
         actor_cell=actor_cell, critic_cell=critic_cell,
-        actor_width=hidden_width(actor_cell, network.rnn_size, network.frames, obs_size),
-        critic_width=hidden_width(critic_cell, network.rnn_size, network.frames, critic_size),
+        actor_width=hidden_width(actor_cell, network.rnn_size, network.frames, obs_size,
+                                 experts),
+        critic_width=hidden_width(critic_cell, network.rnn_size, network.frames, critic_size,
+                                  experts),
         centralised=network.critic == "centralised", num_agents=num_agents,
         num_values=num_values)

@@ -1,6 +1,13 @@
 """Actor and critic (paper Fig. 4): FC -> LSTM/GRU (or FC) -> FC -> head, ReLU.
 
 Both take sequences: inputs (T, B, D) with reset flags (T, B), and a hidden state per sequence.
+
+A weight-conditioned network can be a mixture of experts gated by ω (conditioning
+"experts"): one whole network per objective, each with its own parameters and recurrent
+state, whose outputs are mixed with the gate softmax(ω / expert_temperature). The gate is
+fixed, not learnt: each expert is the one an objective's corner of the simplex flies with, so
+behaviours that one shared network would have to hold side by side (a survey, a straight
+flight home) are learnt by different parameters, while ω between the corners blends them.
 """
 
 from __future__ import annotations
@@ -18,6 +25,8 @@ if TYPE_CHECKING:
     import distrax
 
 _ACTIVATIONS = {"relu": nn.relu, "tanh": nn.tanh}
+# How a weight-conditioned network reads ω (`Torso`; "experts": the module docstring).
+Conditioning = Literal["input", "film", "experts"]
 
 
 def dense(features: int, kernel_init, x: jax.Array, name: str | None = None) -> jax.Array:
@@ -47,7 +56,7 @@ class Torso(nn.Module):
     cell: Literal["lstm", "gru", "stack"] | None
     activation: str = "relu"
     num_weights: int = 0
-    conditioning: Literal["input", "film"] = "input"
+    conditioning: Conditioning = "input"  # "experts" reads ω as "input" does, per expert
 
     @nn.compact
     def __call__(self, hidden: Hidden, x: jax.Array, resets: jax.Array):
@@ -78,6 +87,52 @@ class Torso(nn.Module):
         return x, hidden
 
 
+def num_experts(conditioning: str, num_weights: int) -> int:
+    """Networks in one actor or critic: one per objective (num_weights) under conditioning
+    "experts", else 1. Each hidden array holds every expert's state side by side."""
+    return num_weights if conditioning == "experts" and num_weights > 0 else 1
+
+
+def _mixture(module_type, fields: dict, count: int, temperature: float, hidden: Hidden,
+             x: jax.Array, resets: jax.Array):
+    """`count` copies of module_type(**fields), each with its own parameters (under
+    "Experts"), run on the same inputs x (T, B, D + W), ω the last W = count entries.
+    hidden: each array (B, count H), expert k's state in columns [k H, (k + 1) H).
+    -> (outputs (count, T, B, ...) as the module returns them, gate (T, B, count), hidden)."""
+    stack = nn.vmap(module_type, variable_axes={"params": 0}, split_rngs={"params": True},
+                    in_axes=(0, None, None), out_axes=0, axis_size=count)
+    split = tuple(h.reshape(h.shape[0], count, -1).swapaxes(0, 1) for h in hidden)
+    outputs, split = stack(**fields, name="Experts")(split, x, resets)
+    gate = jax.nn.softmax(x[..., x.shape[-1] - count:] / temperature, axis=-1)
+    return outputs, gate, tuple(h.swapaxes(0, 1).reshape(h.shape[1], -1) for h in split)
+
+
+def _mix(outputs: jax.Array, gate: jax.Array) -> jax.Array:
+    """Σ_k gate_k outputs_k: outputs (K, T, B, D), gate (T, B, K) -> (T, B, D)."""
+    return jnp.einsum("ktbd,tbk->tbd", outputs, gate)
+
+
+def _actor_outputs(m, hidden: Hidden, obs: jax.Array, resets: jax.Array):
+    """Inside m's compact method (an Actor, or one expert of it): ((the head's input: the
+    Gaussian's mean or the logits (T, B, A), log_std (A,); zeros for a categorical head),
+    new hidden)."""
+    x, hidden = Torso(m.fc_size, m.rnn_size, m.cell, m.activation, m.num_weights,
+                      m.conditioning)(hidden, obs, resets)
+    out = dense(m.action_size, orthogonal(0.01), x)  # near 0 (uniform logits) at first
+    if m.head == "categorical":
+        return (out, jnp.zeros(m.action_size)), hidden
+    log_std = m.param("log_std", nn.initializers.constant(m.init_log_std), (m.action_size,))
+    return (out, log_std), hidden
+
+
+def _critic_outputs(m, hidden: Hidden, x: jax.Array, resets: jax.Array):
+    """Inside m's compact method (a Critic, or one expert of it): (values (T, B, max(R, 1)),
+    new hidden)."""
+    x, hidden = Torso(m.fc_size, m.rnn_size, m.cell, m.activation, m.num_weights,
+                      m.conditioning)(hidden, x, resets)
+    return dense(max(m.num_values, 1), orthogonal(1.0), x), hidden
+
+
 class Actor(nn.Module):
     """The policy shared by all agents, and its new hidden state.
 
@@ -87,6 +142,8 @@ class Actor(nn.Module):
     head "categorical" (an env whose action spec is categorical): a distrax
     OneHotCategorical over A choices with logits (T, B, A) from the network, whose samples
     and mode are one-hot float32 (T, B, A).
+    conditioning "experts": the mean (or logits) and log_std are the gate's mixture of the
+    experts' (module docstring).
     """
 
     action_size: int
@@ -95,20 +152,45 @@ class Actor(nn.Module):
     cell: Literal["lstm", "gru", "stack"] | None = "lstm"
     activation: str = "relu"
     init_log_std: float = -0.5
-    num_weights: int = 0  # ω's entries at the end of obs (conditioned policies), for FiLM
-    conditioning: Literal["input", "film"] = "input"  # how ω is read (`Torso`)
+    num_weights: int = 0  # ω's entries at the end of obs (conditioned policies)
+    conditioning: Conditioning = "input"  # how ω is read (`Torso`, the module docstring)
     head: Literal["gaussian", "categorical"] = "gaussian"
+    expert_temperature: float = 0.1  # the experts' gate, softmax(ω / this)
 
     @nn.compact
     def __call__(self, hidden: Hidden, obs: jax.Array, resets: jax.Array):
-        x, hidden = Torso(self.fc_size, self.rnn_size, self.cell, self.activation,
-                          self.num_weights, self.conditioning)(hidden, obs, resets)
-        mean = dense(self.action_size, orthogonal(0.01), x)
-        if self.head == "categorical":  # near-uniform at first, as the Gaussian near 0
-            return one_hot_categorical(mean), hidden
-        log_std = self.param("log_std", nn.initializers.constant(self.init_log_std),
-                             (self.action_size,))
-        return normal(mean, jnp.exp(log_std) * jnp.ones_like(mean)), hidden
+        count = num_experts(self.conditioning, self.num_weights)
+        if count > 1:
+            (outs, log_stds), gate, hidden = _mixture(
+                _ActorExpert, dict(action_size=self.action_size, fc_size=self.fc_size,
+                                   rnn_size=self.rnn_size, cell=self.cell,
+                                   activation=self.activation, init_log_std=self.init_log_std,
+                                   num_weights=self.num_weights, head=self.head),
+                count, self.expert_temperature, hidden, obs, resets)
+            out, log_std = _mix(outs, gate), gate @ log_stds
+        else:
+            (out, log_std), hidden = _actor_outputs(self, hidden, obs, resets)
+        if self.head == "categorical":
+            return one_hot_categorical(out), hidden
+        return normal(out, jnp.exp(log_std) * jnp.ones_like(out)), hidden
+
+
+class _ActorExpert(nn.Module):
+    """One expert of an Actor (its fields, ω read as input)."""
+
+    action_size: int
+    fc_size: int
+    rnn_size: int
+    cell: Literal["lstm", "gru", "stack"] | None
+    activation: str
+    init_log_std: float
+    num_weights: int
+    head: str
+    conditioning: str = "input"
+
+    @nn.compact
+    def __call__(self, hidden: Hidden, obs: jax.Array, resets: jax.Array):
+        return _actor_outputs(self, hidden, obs, resets)
 
 
 def normal(mean: jax.Array, scale: jax.Array) -> "distrax.MultivariateNormalDiag":
@@ -130,7 +212,8 @@ def one_hot_categorical(logits: jax.Array) -> "distrax.OneHotCategorical":
 
 class Critic(nn.Module):
     """State value from the critic's input (global state or own observation): V (T, B), or
-    with num_values = R > 0 one value per reward component, (T, B, R) (the vector critic)."""
+    with num_values = R > 0 one value per reward component, (T, B, R) (the vector critic).
+    conditioning "experts": the gate's mixture of the experts' values."""
 
     fc_size: int = 128
     rnn_size: int = 64
@@ -138,11 +221,35 @@ class Critic(nn.Module):
     activation: str = "relu"
     num_values: int = 0
     num_weights: int = 0  # as for the actor
-    conditioning: Literal["input", "film"] = "input"
+    conditioning: Conditioning = "input"
+    expert_temperature: float = 0.1
 
     @nn.compact
     def __call__(self, hidden: Hidden, x: jax.Array, resets: jax.Array):
-        x, hidden = Torso(self.fc_size, self.rnn_size, self.cell, self.activation,
-                          self.num_weights, self.conditioning)(hidden, x, resets)
-        value = dense(max(self.num_values, 1), orthogonal(1.0), x)
+        count = num_experts(self.conditioning, self.num_weights)
+        if count > 1:
+            values, gate, hidden = _mixture(
+                _CriticExpert, dict(fc_size=self.fc_size, rnn_size=self.rnn_size,
+                                    cell=self.cell, activation=self.activation,
+                                    num_values=self.num_values, num_weights=self.num_weights),
+                count, self.expert_temperature, hidden, x, resets)
+            value = _mix(values, gate)
+        else:
+            value, hidden = _critic_outputs(self, hidden, x, resets)
         return (value if self.num_values else value[..., 0]), hidden
+
+
+class _CriticExpert(nn.Module):
+    """One expert of a Critic (its fields, ω read as input)."""
+
+    fc_size: int
+    rnn_size: int
+    cell: Literal["lstm", "gru", "stack"] | None
+    activation: str
+    num_values: int
+    num_weights: int
+    conditioning: str = "input"
+
+    @nn.compact
+    def __call__(self, hidden: Hidden, x: jax.Array, resets: jax.Array):
+        return _critic_outputs(self, hidden, x, resets)

@@ -34,12 +34,14 @@ Cell = Literal["lstm", "gru"]
 GATES = {"lstm": 4, "gru": 3}
 
 
-def hidden_width(cell: str | None, rnn_size: int, frames: int, input_size: int) -> int:
+def hidden_width(cell: str | None, rnn_size: int, frames: int, input_size: int,
+                 experts: int = 1) -> int:
     """Width of each hidden array: rnn_size for an LSTM or GRU, (frames - 1) * input_size for
-    frame stacking ("stack": the inputs before the current one), 0 without memory."""
+    frame stacking ("stack": the inputs before the current one), 0 without memory; times
+    `experts` for a mixture of experts (`actor_critic.num_experts`), each its own state."""
     if cell == "stack":
-        return (frames - 1) * input_size
-    return rnn_size if cell else 0
+        return (frames - 1) * input_size * experts
+    return rnn_size * experts if cell else 0
 
 
 def initial_hidden(cell: str | None, batch: int, size: int) -> Hidden:

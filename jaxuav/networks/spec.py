@@ -6,7 +6,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from jaxuav.networks.actor_critic import Actor
+from jaxuav.networks.actor_critic import Actor, num_experts
 from jaxuav.networks.recurrent import hidden_width, initial_hidden
 
 
@@ -25,19 +25,23 @@ class ActorSpec:
     init_log_std: float = -0.5
     num_weights: int = 0
     frames: int = 1  # inputs the "stack" cell reads (the current one and frames - 1 before)
-    conditioning: str = "input"  # how a conditioned actor reads ω: "input" or "film" (`Torso`)
+    conditioning: str = "input"  # how a conditioned actor reads ω: "input", "film" (`Torso`)
+    #   or "experts" (one network per objective, gated by ω: `jaxuav.networks.actor_critic`)
     head: str = "gaussian"  # "gaussian" (continuous actions) or "categorical" (one-hot)
+    expert_temperature: float = 0.1  # the experts' gate softmax(ω / this)
 
     def build(self) -> Actor:
         return Actor(action_size=self.action_size, fc_size=self.fc_size,
                      rnn_size=self.rnn_size, cell=self.cell, activation=self.activation,
                      init_log_std=self.init_log_std, num_weights=self.num_weights,
-                     conditioning=self.conditioning, head=self.head)
+                     conditioning=self.conditioning, head=self.head,
+                     expert_temperature=self.expert_temperature)
 
     def initial_hidden(self, rows: int) -> tuple:
         """The hidden state at an episode start, one row per agent."""
         return initial_hidden(self.cell, rows, hidden_width(
-            self.cell, self.rnn_size, self.frames, self.obs_size + self.num_weights))
+            self.cell, self.rnn_size, self.frames, self.obs_size + self.num_weights,
+            num_experts(self.conditioning, self.num_weights)))
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

@@ -74,7 +74,10 @@ def test_separate_gradient_clipping_is_an_optimizer_per_network():
     # Frame stacking: the window stored at each chunk start is the last 3 observations.
     ("lstm", "none", 16, ("frames=4",)),
     # Weight conditioning (vector critic, ω in the inputs) with the safety filter in training.
-    ("lstm", "critic", 16, ("weights=conditioned", "critic=local", "shield=train"))])
+    ("lstm", "critic", 16, ("weights=conditioned", "critic=local", "shield=train")),
+    # An expert per objective: each expert's slice of the stored hidden state.
+    pytest.param("gru", "both", 16, ("weights=conditioned", "conditioning=experts"),
+                 marks=pytest.mark.slow)])
 def test_ppo_ratio_is_one_on_first_minibatch_across_episode_boundaries(cell, rnn, chunk, extra):
     # Episodes of 15 steps inside 64-step rollouts: several resets per sequence, and the
     # second update starts mid-episode from carried hidden states. With chunks of 16 steps

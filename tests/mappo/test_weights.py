@@ -18,6 +18,7 @@ from jaxuav.front import contrasts, fly, parse_grid
 from jaxuav.mappo.rollout import rollout
 from jaxuav.mappo.trainer import Trainer
 from jaxuav.mappo.update import loss_fn, make_batch
+from jaxuav.networks import Actor, Critic
 from jaxuav.policy import Policy
 from jaxuav.registry import make_env
 
@@ -233,6 +234,66 @@ def test_film_starts_as_the_input_network_and_learns_through_its_own_layers(tmp_
     np.testing.assert_array_equal(
         policy.act(obs[0], h, starts, weights=[0, 0, 1])[0],
         again.act(obs[0], h, starts, weights=[0, 0, 1])[0])
+
+
+# ------------------------------------------------------ an expert per objective, gated by ω
+def test_experts_are_whole_networks_mixed_by_the_gate_with_their_own_state(tmp_path):
+    """conditioning=experts: the actor's mean and log std, and the critic's values, are
+    softmax(ω / temperature)'s mixture of one whole network per objective, each the plain
+    ("input") network with its own parameters and its own slice of the recurrent state."""
+    config = smoke("weights=conditioned", "conditioning=experts", "expert_temperature=0.2")
+    trainer = Trainer(config)
+    params = fresh_state(trainer).params
+    spec = trainer.actor_spec()
+    assert spec.conditioning == "experts" and spec.expert_temperature == 0.2
+    n, steps, size = 4, 3, spec.rnn_size
+    hidden = tuple(jax.random.normal(jax.random.key(i), h.shape)  # a state mid-episode
+                   for i, h in enumerate(spec.initial_hidden(n)))
+    assert [h.shape for h in hidden] == [(n, 3 * size)] * 2  # (h, c) of 3 experts side by side
+    obs = jax.random.normal(jax.random.key(5), (steps, n, spec.obs_size))
+    critic_size = params["critic"]["params"]["Experts"]["Torso_0"]["Dense_0"]["kernel"].shape[1]
+    state = jax.random.normal(jax.random.key(6), (steps, n, critic_size - 3))  # n envs' global
+    resets = jnp.zeros((steps, n), bool).at[1, 0].set(True)  # one UAV's episode restarts
+    plain = {"actor": Actor(spec.action_size, spec.fc_size, spec.rnn_size, spec.cell,
+                            num_weights=3),
+             "critic": Critic(spec.fc_size, spec.rnn_size, spec.cell, num_values=3,
+                              num_weights=3)}
+    experts = {net: [{"params": jax.tree.map(lambda a: a[k], params[net]["params"]["Experts"])}
+                     for k in range(3)] for net in plain}
+    assert not np.allclose(experts["actor"][0]["params"]["Dense_0"]["kernel"],
+                           experts["actor"][1]["params"]["Dense_0"]["kernel"])  # own draws
+
+    for w in ([0.2, 0.3, 0.5], [1.0, 0.0, 0.0]):
+        omega = jnp.broadcast_to(jnp.asarray(w), (steps, n, 3))
+        x, x_c = jnp.concatenate([obs, omega], -1), jnp.concatenate([state, omega], -1)
+        gate = jax.nn.softmax(jnp.asarray(w) / 0.2)
+        dist, new_hidden = spec.build().apply(params["actor"], hidden, x, resets)
+        values, _ = trainer.agent.critic.apply(params["critic"], hidden, x_c, resets)
+        mean = log_std = value = 0.0
+        for k in range(3):
+            own = tuple(h[:, k * size:(k + 1) * size] for h in hidden)
+            d, h_k = plain["actor"].apply(experts["actor"][k], own, x, resets)
+            v, _ = plain["critic"].apply(experts["critic"][k], own, x_c, resets)
+            mean, value = mean + gate[k] * d.loc, value + gate[k] * v
+            log_std = log_std + gate[k] * jnp.log(d.scale_diag)
+            np.testing.assert_allclose(new_hidden[0][:, k * size:(k + 1) * size], h_k[0],
+                                       atol=1e-6)
+        np.testing.assert_allclose(dist.loc, mean, atol=1e-6)
+        np.testing.assert_allclose(jnp.log(dist.scale_diag), log_std, atol=1e-6)
+        np.testing.assert_allclose(values, value, atol=1e-5)
+
+    policy = Policy(config, spec, params["actor"])  # a policy file keeps its experts
+    policy.save(tmp_path / "experts.policy")
+    again = Policy.from_file(tmp_path / "experts.policy")
+    assert again.spec == spec and again.init_hidden(n)[0].shape == (n, 3 * size)
+    starts = jnp.ones(n, bool)
+    np.testing.assert_array_equal(
+        policy.act(obs[0], policy.init_hidden(n), starts, weights=[0, 0, 1])[0],
+        again.act(obs[0], again.init_hidden(n), starts, weights=[0, 0, 1])[0])
+    with pytest.raises(ConfigError, match="expert_temperature: .* needs a value > 0, got 0"):
+        smoke("weights=conditioned", "conditioning=experts", "expert_temperature=0")
+    with pytest.raises(ConfigError, match="conditioning: \"experts\" .* needs weights = "):
+        smoke("conditioning=experts")
 
 
 # ------------------------------------------------------------------ conditioned training
