@@ -426,6 +426,8 @@ CORNERS_DRAWN = "ω near the corners as relative importance, a quarter at the co
 LARGER = "ω near the corners as relative importance, a larger network, 4x steps"
 EDGE_ONLY = "ω on the time-safety edge only (a diagnostic), relative importance, 4x steps"
 EXPERTS = "ω near the corners as relative importance, an expert per objective, 4x steps"
+EDGE_NEAR = ("ω on the time-safety edge and up to 0.1 coverage weight (a diagnostic), "
+             "relative importance, 4x steps")
 
 
 class TradeOffProgressInTime(TradeOff):
@@ -463,7 +465,11 @@ class TradeOffProgressInTime(TradeOff):
     # slows the conditioned ones down (by construction it does not survey). It did, so the
     # last method keeps one policy for every ω but gives each objective its own actor and
     # critic, gated by ω (conditioning=experts: a mixture of experts with a fixed gate, so the
-    # survey and the flight home need not share parameters).
+    # survey and the flight home need not share parameters). Its time expert flew home no
+    # faster (seed 0: 22.0 s at time only, as the one network), though at the gate's 0.1 it
+    # alone flies every ω near that corner, so a second diagnostic asks whether a little
+    # coverage weight in training is what slows the flight home: the edge-only network with
+    # the coverage weight uniform in [0, 0.1] as well.
     methods = {"ω near the corners as relative importance, 4x steps, filter in training": [
                    *METHODS["ω near the corners"], "objective_scale=batch",
                    "total_timesteps=4000000", "shield=train"],
@@ -484,7 +490,10 @@ class TradeOffProgressInTime(TradeOff):
                            "weights_low=[0,0,0]", "weights_high=[1,1,0]",
                            "objective_scale=batch", "total_timesteps=4000000"],
                EXPERTS: [*METHODS["ω near the corners"], "objective_scale=batch",
-                         "total_timesteps=4000000", "conditioning=experts"]}
+                         "total_timesteps=4000000", "conditioning=experts"],
+               EDGE_NEAR: ["weights=conditioned", "weights_distribution=box",
+                           "weights_low=[0,0,0]", "weights_high=[1,1,0.1]",
+                           "objective_scale=batch", "total_timesteps=4000000"]}
     ablations = {**TradeOff.ablations,
                  "ω through FiLM (conditioning = film)": (
                      "ω near the corners as relative importance through FiLM, 4x steps",
@@ -494,7 +503,9 @@ class TradeOffProgressInTime(TradeOff):
                  "a larger network (FC 256, LSTM 128 against 128 and 64)": (
                      LARGER, "ω near the corners as relative importance, 4x steps"),
                  "an expert per objective gated by ω (conditioning = experts)": (
-                     EXPERTS, "ω near the corners as relative importance, 4x steps")}
+                     EXPERTS, "ω near the corners as relative importance, 4x steps"),
+                 "a coverage weight up to 0.1 beside the time-safety edge": (
+                     EDGE_NEAR, EDGE_ONLY)}
     quick_methods = QUICK_METHODS[1:]  # --quick: the code paths are the trade-off's own
     check = CHECK[:1]
     objectives = ["env.progress_in_time=true"]

@@ -93,13 +93,13 @@ def num_experts(conditioning: str, num_weights: int) -> int:
     return num_weights if conditioning == "experts" and num_weights > 0 else 1
 
 
-def _mixture(module_type, fields: dict, count: int, temperature: float, hidden: Hidden,
-             x: jax.Array, resets: jax.Array):
-    """`count` copies of module_type(**fields), each with its own parameters (under
-    "Experts"), run on the same inputs x (T, B, D + W), ω the last W = count entries.
+def _mixture(fields: dict, count: int, temperature: float, hidden: Hidden, x: jax.Array,
+             resets: jax.Array):
+    """`count` copies of _Expert(**fields), each with its own parameters (under "Experts"),
+    run on the same inputs x (T, B, D + W), ω the last W = count entries.
     hidden: each array (B, count H), expert k's state in columns [k H, (k + 1) H).
     -> (outputs (count, T, B, ...) as the module returns them, gate (T, B, count), hidden)."""
-    stack = nn.vmap(module_type, variable_axes={"params": 0}, split_rngs={"params": True},
+    stack = nn.vmap(_Expert, variable_axes={"params": 0}, split_rngs={"params": True},
                     in_axes=(0, None, None), out_axes=0, axis_size=count)
     split = tuple(h.reshape(h.shape[0], count, -1).swapaxes(0, 1) for h in hidden)
     outputs, split = stack(**fields, name="Experts")(split, x, resets)
@@ -162,10 +162,9 @@ class Actor(nn.Module):
         count = num_experts(self.conditioning, self.num_weights)
         if count > 1:
             (outs, log_stds), gate, hidden = _mixture(
-                _ActorExpert, dict(action_size=self.action_size, fc_size=self.fc_size,
-                                   rnn_size=self.rnn_size, cell=self.cell,
-                                   activation=self.activation, init_log_std=self.init_log_std,
-                                   num_weights=self.num_weights, head=self.head),
+                dict(fc_size=self.fc_size, rnn_size=self.rnn_size, cell=self.cell,
+                     activation=self.activation, num_weights=self.num_weights, head=self.head,
+                     action_size=self.action_size, init_log_std=self.init_log_std),
                 count, self.expert_temperature, hidden, obs, resets)
             out, log_std = _mix(outs, gate), gate @ log_stds
         else:
@@ -173,24 +172,6 @@ class Actor(nn.Module):
         if self.head == "categorical":
             return one_hot_categorical(out), hidden
         return normal(out, jnp.exp(log_std) * jnp.ones_like(out)), hidden
-
-
-class _ActorExpert(nn.Module):
-    """One expert of an Actor (its fields, ω read as input)."""
-
-    action_size: int
-    fc_size: int
-    rnn_size: int
-    cell: Literal["lstm", "gru", "stack"] | None
-    activation: str
-    init_log_std: float
-    num_weights: int
-    head: str
-    conditioning: str = "input"
-
-    @nn.compact
-    def __call__(self, hidden: Hidden, obs: jax.Array, resets: jax.Array):
-        return _actor_outputs(self, hidden, obs, resets)
 
 
 def normal(mean: jax.Array, scale: jax.Array) -> "distrax.MultivariateNormalDiag":
@@ -229,9 +210,9 @@ class Critic(nn.Module):
         count = num_experts(self.conditioning, self.num_weights)
         if count > 1:
             values, gate, hidden = _mixture(
-                _CriticExpert, dict(fc_size=self.fc_size, rnn_size=self.rnn_size,
-                                    cell=self.cell, activation=self.activation,
-                                    num_values=self.num_values, num_weights=self.num_weights),
+                dict(fc_size=self.fc_size, rnn_size=self.rnn_size, cell=self.cell,
+                     activation=self.activation, num_weights=self.num_weights,
+                     num_values=self.num_values),
                 count, self.expert_temperature, hidden, x, resets)
             value = _mix(values, gate)
         else:
@@ -239,17 +220,22 @@ class Critic(nn.Module):
         return (value if self.num_values else value[..., 0]), hidden
 
 
-class _CriticExpert(nn.Module):
-    """One expert of a Critic (its fields, ω read as input)."""
+class _Expert(nn.Module):
+    """One expert of an Actor (head set) or a Critic (head None): that network's layers with
+    ω read as input (`_actor_outputs`, `_critic_outputs`)."""
 
     fc_size: int
     rnn_size: int
     cell: Literal["lstm", "gru", "stack"] | None
     activation: str
-    num_values: int
     num_weights: int
+    head: str | None = None
+    action_size: int = 0
+    init_log_std: float = 0.0
+    num_values: int = 0
     conditioning: str = "input"
 
     @nn.compact
     def __call__(self, hidden: Hidden, x: jax.Array, resets: jax.Array):
-        return _critic_outputs(self, hidden, x, resets)
+        outputs = _critic_outputs if self.head is None else _actor_outputs
+        return outputs(self, hidden, x, resets)
