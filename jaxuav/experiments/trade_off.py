@@ -261,6 +261,9 @@ class TradeOff(Experiment):
             md += ["", f"Safe fixed policies (at most {SAFE_BARE:.0%} of UAVs crashed bare, or "
                        f"{SAFE_FILTERED:.1%} through the filter): {len(safe['members'])} "
                        f"flights; their coverage spans {lo:.1%} to {hi:.1%}"
+                       + (", {:.1%} to {:.1%} for those that fly (ω weighs time or "
+                          "coverage)".format(*safe["coverage_flying"])
+                          if safe.get("coverage_flying") else "")
                        + (f", the fastest reaches its target in {safe['fastest_s']:.1f} s."
                           if safe["fastest_s"] is not None else "; none reaches its target.")]
         return "\n".join(md)
@@ -269,11 +272,12 @@ class TradeOff(Experiment):
         md = ["Weight-conditioned methods at the env steps of one fixed policy\n",
               "| method | seeds | return ≥ fixed at (ω of the fixed set): bare, through the "
               "filter | coverage span "
-              "through the filter | of the safe range | time to target at time first s | "
-              "worst crash rate through the filter |", "|---|---|---|---|---|---|---|"]
+              "through the filter | of the safe range | of the flying safe range | time to "
+              "target at time first s | worst crash rate through the filter |",
+              "|---|---|---|---|---|---|---|---|"]
         for m, r in per_method.items():
             if not r.get("seeds"):
-                md.append(f"| {m} | 0 | - | - | - | - | - |")
+                md.append(f"| {m} | 0 | - | - | - | - | - | - |")
                 continue
             held = ", ".join(
                 f"{sum(v['holds'] for v in r.get(k, {}).values())} of {len(r.get(k, {}))}"
@@ -283,8 +287,9 @@ class TradeOff(Experiment):
             worst = r.get("worst_crash_filtered")
             md.append(f"| {m} | {r['seeds']} | {held} | "
                       + (f"{span[0]:.1%} to {span[1]:.1%}" if span else "-") + " | "
-                      + (f"{g['coverage_share']:.0%}" if g.get("coverage_share") is not None
-                         else "-") + " | "
+                      + " | ".join(f"{g[k]:.0%}" if g.get(k) is not None else "-"
+                                   for k in ("coverage_share", "coverage_share_flying"))
+                      + " | "
                       + (f"{r['time_first_time_to_target_filtered']:.1f}"
                          if r.get("time_first_time_to_target_filtered") else "-") + " | "
                       + (f"{rp.fmt(worst, '.2%')} at {worst['at']}" if worst else "-") + " |")
@@ -374,19 +379,32 @@ def _ablation_md(what: str, method: str, other: str, diff: dict) -> str:
 
 
 def _safe_reach(rows: dict) -> dict:
-    """The coverage range and the fastest time to target of the safe fixed flights."""
-    members, coverage, times = [], [], []
+    """The coverage range and the fastest time to target of the safe fixed flights; and the
+    coverage range of those that fly (whose ω weighs time or coverage: at safety alone, the
+    hover is best, by a return the flight home is barely below, see EXPERIMENTS)."""
+    members, coverage, flying, times = [], [], [], []
     for (w, v), r in rows.items():
         for how, limit in (("bare", SAFE_BARE), ("filtered", SAFE_FILTERED)):
             b = r[how]
             if b and b["crash_rate"] and b["crash_rate"]["mean"] <= limit:
                 members.append(f"{label(w)} {v or 'trained bare'}, flown {how}")
                 coverage.append(b["coverage"]["mean"])
+                if w[0] + w[2] > 0:
+                    flying.append(b["coverage"]["mean"])
                 if b.get("time_to_target_s"):
                     times.append(b["time_to_target_s"]["mean"])
     return {"members": members,
             "coverage": [float(min(coverage)), float(max(coverage))] if coverage else None,
+            "coverage_flying": [float(min(flying)), float(max(flying))] if flying else None,
             "fastest_s": float(min(times)) if times else None}
+
+
+def _share(span: list, reach: list | None) -> float | None:
+    """The share of the range `reach` [low, high] that `span` [low, high] covers."""
+    if not reach or reach[1] <= reach[0]:
+        return None
+    return float(max(0.0, min(span[1], reach[1]) - max(span[0], reach[0]))
+                 / (reach[1] - reach[0]))
 
 
 def _goals(result: dict, safe: dict) -> dict:
@@ -396,11 +414,13 @@ def _goals(result: dict, safe: dict) -> dict:
                       ("return_minus_fixed_filtered", "return_at_least_fixed_filtered")):
         versus = result[key].values()
         goals[goal] = all(v["holds"] for v in versus) if versus else None
-    span = result["coverage_span_filtered"]
-    if safe["coverage"] and safe["coverage"][1] > safe["coverage"][0]:
-        share = (span[1] - span[0]) / (safe["coverage"][1] - safe["coverage"][0])
-        goals["coverage_share"] = float(share)
+    share = _share(result["coverage_span_filtered"], safe["coverage"])
+    if share is not None:
+        goals["coverage_share"] = share
         goals["coverage_span"] = share >= COVERAGE_SPAN
+    flying = _share(result["coverage_span_filtered"], safe.get("coverage_flying"))
+    if flying is not None:
+        goals["coverage_share_flying"] = flying
     t = result["time_first_time_to_target_filtered"]
     if t is not None and safe["fastest_s"]:
         goals["time_first_within"] = t <= (1 + TIME_WITHIN) * safe["fastest_s"]
