@@ -259,3 +259,35 @@ def test_an_interrupted_training_cell_resumes_from_its_checkpoint(tmp_path, caps
     assert Store(tmp_path, current_spec).read(cell)["result"] == record["result"]
     with pytest.raises(GridError, match="config.tensorboard: only in this run"):
         Store(tmp_path).read(cell)
+
+
+def test_trade_off_goals_count_the_share_of_the_safe_range_a_method_covers():
+    """The coverage goals: a method's span as a share of the safe fixed policies' coverage
+    range (and of those that fly: the hover at safety only left out), clipped to the range;
+    unsafe fixed flights do not count; time first against the fastest safe flight."""
+    from jaxuav.experiments.trade_off import _goals, _safe_reach
+
+    def flight(coverage, crashed, time_s=None):
+        return {"coverage": {"mean": coverage}, "crash_rate": {"mean": crashed},
+                "time_to_target_s": {"mean": time_s} if time_s else None}
+
+    rows = {((0.0, 1.0, 0.0), ""): {"bare": flight(0.15, 0.0), "filtered": None},  # hovers
+            ((0.0, 0.25, 0.75), ""): {"bare": flight(0.76, 0.03),  # unsafe bare, safe filtered
+                                      "filtered": flight(0.80, 0.001, 50.0)},
+            ((0.75, 0.25, 0.0), ""): {"bare": flight(0.55, 0.01, 19.0), "filtered": None},
+            ((0.0, 0.0, 1.0), "filter in training"): {"bare": flight(0.74, 0.84),
+                                                      "filtered": flight(0.96, 0.002)}}
+    safe = _safe_reach(rows)
+    assert safe["coverage"] == [0.15, 0.96] and safe["coverage_flying"] == [0.55, 0.96]
+    assert safe["fastest_s"] == 19.0 and len(safe["members"]) == 4
+    method = {"return_minus_fixed": {"(0.75, 0.25, 0.00)": {"holds": True}},
+              "return_minus_fixed_filtered": {"(0.75, 0.25, 0.00)": {"holds": False}},
+              "coverage_span_filtered": [0.50, 0.88], "worst_crash_filtered": {"mean": 0.004},
+              "time_first_time_to_target_filtered": 19.9}
+    goals = _goals(method, safe)
+    assert goals["coverage_share"] == pytest.approx((0.88 - 0.50) / (0.96 - 0.15))
+    assert goals["coverage_share_flying"] == pytest.approx((0.88 - 0.55) / (0.96 - 0.55))
+    assert not goals["coverage_span"]  # 47% of the whole range, short of 80%
+    assert goals["time_first_within"]  # 19.9 s <= 1.05 x 19.0 s
+    assert goals["return_at_least_fixed"] and not goals["return_at_least_fixed_filtered"]
+    assert goals["filtered_crashes"]
