@@ -57,6 +57,9 @@ def problems(c: Config, env_ok: bool = True) -> list[str]:
     need(c.network.expert_temperature > 0,
          f"expert_temperature: the experts' gate softmax(ω / expert_temperature) needs a "
          f"value > 0, got {c.network.expert_temperature}")
+    need(not c.network.expert_split or c.network.conditioning == "experts",
+         f"expert_split: splits the experts of conditioning = \"experts\", got conditioning "
+         f"= \"{c.network.conditioning}\"")
     need(c.chunk_length >= 0, f"chunk_length: must be >= 0 (0: the whole rollout), "
                               f"got {c.chunk_length}")
     need(c.network.frames >= 1, f"frames: must be >= 1 (1: no frame stacking), got "
@@ -96,6 +99,9 @@ def _with_env(c: Config) -> list[str]:
     if c.weights == "conditioned" and not hasattr(params, "reward_weights"):
         p.append(f"weights: 'conditioned' needs params with reward_weights; {c.env.id}'s "
                  f"have none")
+    if c.network.expert_split and c.network.expert_split not in names:
+        p.append(f"expert_split: {c.network.expert_split!r} is not a reward component of "
+                 f"{c.env.id}; allowed: {', '.join(names)}")
     if c.weights == "conditioned" and c.weights_distribution == "box":
         r, low, high = len(names), c.weights_low, c.weights_high
         if len(low) != r or len(high) != r:

@@ -58,7 +58,11 @@ class NetworkConfig:
     #   gated by ω, `jaxuav.networks.actor_critic`; about K times the compute for K objectives)
     conditioning: Literal["input", "film", "experts"] = "input"
     expert_temperature: float = 0.1  # small: each ω flies nearly with the expert of its
-    #   largest weight; large: every expert alike
+    #   largest weight (or its side of the split); large: every expert alike
+    expert_split: str = ""  # a reward component: two experts instead, gated by that
+    #   component's weight, the second taking over above expert_split_at
+    #   (sigmoid((ω_r - expert_split_at) / expert_temperature)); "": an expert per objective
+    expert_split_at: float = 0.1
 
 
 @dataclass(frozen=True)

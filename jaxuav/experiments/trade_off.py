@@ -446,6 +446,8 @@ CORNERS_DRAWN = "ω near the corners as relative importance, a quarter at the co
 LARGER = "ω near the corners as relative importance, a larger network, 4x steps"
 EDGE_ONLY = "ω on the time-safety edge only (a diagnostic), relative importance, 4x steps"
 EXPERTS = "ω near the corners as relative importance, an expert per objective, 4x steps"
+SPLIT = ("ω near the corners as relative importance, two experts split at coverage weight "
+         "0.2, 4x steps")
 EDGE_NEAR = ("ω on the time-safety edge and up to 0.1 coverage weight (a diagnostic), "
              "relative importance, 4x steps")
 
@@ -489,7 +491,12 @@ class TradeOffProgressInTime(TradeOff):
     # faster (seed 0: 22.0 s at time only, as the one network), though at the gate's 0.1 it
     # alone flies every ω near that corner, so a second diagnostic asks whether a little
     # coverage weight in training is what slows the flight home: the edge-only network with
-    # the coverage weight uniform in [0, 0.1] as well.
+    # the coverage weight uniform in [0, 0.1] as well. It flew home as fast (seed 0: 17.8 s at
+    # time first): a little coverage weight is not the cause; ω where surveying pays are. An
+    # expert per objective still gives the time expert such ω (those where time weighs most
+    # include (0.5, 0, 0.5)), so the last method splits the simplex where the diagnostics
+    # flew home fast: one expert for a coverage weight below 0.2, one above, nearly hard
+    # (expert_temperature 0.03: at time first the home expert has 96.6% of the gate).
     methods = {"ω near the corners as relative importance, 4x steps, filter in training": [
                    *METHODS["ω near the corners"], "objective_scale=batch",
                    "total_timesteps=4000000", "shield=train"],
@@ -513,7 +520,11 @@ class TradeOffProgressInTime(TradeOff):
                          "total_timesteps=4000000", "conditioning=experts"],
                EDGE_NEAR: ["weights=conditioned", "weights_distribution=box",
                            "weights_low=[0,0,0]", "weights_high=[1,1,0.1]",
-                           "objective_scale=batch", "total_timesteps=4000000"]}
+                           "objective_scale=batch", "total_timesteps=4000000"],
+               SPLIT: [*METHODS["ω near the corners"], "objective_scale=batch",
+                       "total_timesteps=4000000", "conditioning=experts",
+                       "expert_split=coverage", "expert_split_at=0.2",
+                       "expert_temperature=0.03"]}
     ablations = {**TradeOff.ablations,
                  "ω through FiLM (conditioning = film)": (
                      "ω near the corners as relative importance through FiLM, 4x steps",
@@ -525,7 +536,9 @@ class TradeOffProgressInTime(TradeOff):
                  "an expert per objective gated by ω (conditioning = experts)": (
                      EXPERTS, "ω near the corners as relative importance, 4x steps"),
                  "a coverage weight up to 0.1 beside the time-safety edge": (
-                     EDGE_NEAR, EDGE_ONLY)}
+                     EDGE_NEAR, EDGE_ONLY),
+                 "two experts split at coverage weight 0.2": (
+                     SPLIT, "ω near the corners as relative importance, 4x steps")}
     quick_methods = QUICK_METHODS[1:]  # --quick: the code paths are the trade-off's own
     check = CHECK[:1]
     objectives = ["env.progress_in_time=true"]

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 
 from jaxuav.config import NetworkConfig
 from jaxuav.networks import Actor, ActorSpec, Critic, initial_hidden
-from jaxuav.networks.actor_critic import normal, num_experts, one_hot_categorical
+from jaxuav.networks.actor_critic import Gate, normal, num_experts, one_hot_categorical
 from jaxuav.networks.recurrent import hidden_width
 
 
@@ -95,16 +95,25 @@ def _cells(network: NetworkConfig) -> tuple[str | None, str | None]:
             network.cell if network.rnn in ("both", "critic") else None)
 
 
+def gate(network: NetworkConfig, components: tuple[str, ...]) -> Gate:
+    """The experts' gate of `network` for an env of these reward components (expert_split
+    names one of them; the config's checks refuse any other name)."""
+    split = components.index(network.expert_split) if network.expert_split else -1
+    return Gate(network.expert_temperature, split, network.expert_split_at)
+
+
 def actor_spec(network: NetworkConfig, obs_size: int, action_size: int, num_weights: int = 0,
-               head: str = "gaussian") -> ActorSpec:
+               head: str = "gaussian", components: tuple[str, ...] = ()) -> ActorSpec:
     """The actor of `network` for observations of obs_size (+ num_weights entries of ω), with
-    the `head` of the env's actions (`action_head`)."""
+    the `head` of the env's actions (`action_head`) and the env's reward components."""
+    g = gate(network, components)
     return ActorSpec(obs_size=obs_size, action_size=action_size, cell=_cells(network)[0],
                      fc_size=network.fc_size, rnn_size=network.rnn_size,
                      activation=network.activation, init_log_std=network.init_log_std,
                      num_weights=num_weights, frames=network.frames,
                      conditioning=network.conditioning, head=head,
-                     expert_temperature=network.expert_temperature)
+                     expert_temperature=g.temperature, expert_split=g.split,
+                     expert_split_at=g.split_at)
 
 
 def action_head(env, env_params) -> str:
@@ -115,18 +124,17 @@ def action_head(env, env_params) -> str:
 
 def make_agent(network: NetworkConfig, num_agents: int, action_size: int, obs_size: int,
                critic_size: int, num_values: int = 0, num_weights: int = 0,
-               head: str = "gaussian") -> Agent:
+               head: str = "gaussian", components: tuple[str, ...] = ()) -> Agent:
     """The networks of `network` for an env with `num_agents` agents of `action_size` actions,
     actor inputs of obs_size and critic inputs of critic_size numbers; num_values: 0 for a
     scalar critic, else one value per reward component; num_weights: the entries of ω at the
     end of both inputs (weight-conditioned), else 0; head: the actor's distribution
-    (`action_head`)."""
+    (`action_head`); components: the env's reward components (for the experts' gate)."""
     actor_cell, critic_cell = _cells(network)
     common = dict(fc_size=network.fc_size, rnn_size=network.rnn_size,
                   activation=network.activation, num_weights=num_weights,
-                  conditioning=network.conditioning,
-                  expert_temperature=network.expert_temperature)
-    experts = num_experts(network.conditioning, num_weights)
+                  conditioning=network.conditioning, gate=gate(network, components))
+    experts = num_experts(network.conditioning, num_weights, common["gate"].split)
     return Agent(
         actor=Actor(action_size=action_size, cell=actor_cell,
                     init_log_std=network.init_log_std, head=head, **common),

@@ -102,13 +102,13 @@ class Trainer:
         self.agent: Agent = make_agent(config.network, env.num_agents, env.action_size,
                                        env.obs_size, self.critic_size,
                                        num_rewards if config.vector_critic else 0,
-                                       self.num_weights, self.head)
+                                       self.num_weights, self.head, env.reward_components)
         self.optimizer = make_optimizer(config)
 
     def actor_spec(self) -> ActorSpec:
         """The actor this trainer trains (what a policy file or `Policy` rebuilds)."""
         return actor_spec(self.config.network, self.obs_size, self.raw_env.action_size,
-                          self.num_weights, self.head)
+                          self.num_weights, self.head, self.raw_env.reward_components)
 
     @staticmethod
     def actor_params(state: "RunnerState") -> dict:

@@ -3,15 +3,18 @@
 Both take sequences: inputs (T, B, D) with reset flags (T, B), and a hidden state per sequence.
 
 A weight-conditioned network can be a mixture of experts gated by ω (conditioning
-"experts"): one whole network per objective, each with its own parameters and recurrent
-state, whose outputs are mixed with the gate softmax(ω / expert_temperature). The gate is
-fixed, not learnt: each expert is the one an objective's corner of the simplex flies with, so
-behaviours that one shared network would have to hold side by side (a survey, a straight
-flight home) are learnt by different parameters, while ω between the corners blends them.
+"experts"): whole networks, each with its own parameters and recurrent state, whose outputs
+are mixed by a fixed gate (not learnt), so that behaviours one shared network would have to
+hold side by side (a survey, a straight flight home) are learnt by different parameters:
+- one expert per objective, gate softmax(ω / expert_temperature): near a corner of the
+  simplex that corner's expert flies alone, between the corners they blend;
+- with expert_split = r >= 0, two experts split at ω_r = expert_split_at: the gate is
+  (1 - s, s), s = sigmoid((ω_r - expert_split_at) / expert_temperature).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal
 
 import flax.linen as nn
@@ -87,24 +90,44 @@ class Torso(nn.Module):
         return x, hidden
 
 
-def num_experts(conditioning: str, num_weights: int) -> int:
-    """Networks in one actor or critic: one per objective (num_weights) under conditioning
-    "experts", else 1. Each hidden array holds every expert's state side by side."""
-    return num_weights if conditioning == "experts" and num_weights > 0 else 1
+def num_experts(conditioning: str, num_weights: int, split: int = -1) -> int:
+    """Networks in one actor or critic under conditioning "experts" (num_weights > 0): one
+    per objective, or 2 with a split (split >= 0); else 1. Each hidden array holds every
+    expert's state side by side."""
+    if conditioning != "experts" or num_weights == 0:
+        return 1
+    return 2 if split >= 0 else num_weights
 
 
-def _mixture(fields: dict, count: int, temperature: float, hidden: Hidden, x: jax.Array,
-             resets: jax.Array):
-    """`count` copies of _Expert(**fields), each with its own parameters (under "Experts"),
-    run on the same inputs x (T, B, D + W), ω the last W = count entries.
-    hidden: each array (B, count H), expert k's state in columns [k H, (k + 1) H).
-    -> (outputs (count, T, B, ...) as the module returns them, gate (T, B, count), hidden)."""
+@dataclass(frozen=True)
+class Gate:
+    """The experts' fixed gate (module docstring): split < 0, softmax(ω / temperature);
+    split = r >= 0, (1 - s, s) with s = sigmoid((ω_r - split_at) / temperature)."""
+
+    temperature: float = 0.1
+    split: int = -1
+    split_at: float = 0.1
+
+    def __call__(self, weights: jax.Array) -> jax.Array:
+        """ω (..., W) -> the experts' shares (..., K), summing to 1."""
+        if self.split < 0:
+            return jax.nn.softmax(weights / self.temperature, axis=-1)
+        s = jax.nn.sigmoid((weights[..., self.split] - self.split_at) / self.temperature)
+        return jnp.stack([1.0 - s, s], axis=-1)
+
+
+def _mixture(fields: dict, gate: Gate, hidden: Hidden, x: jax.Array, resets: jax.Array):
+    """K copies of _Expert(**fields) (K = num_experts), each with its own parameters (under
+    "Experts"), run on the same inputs x (T, B, D + W), ω the last W = num_weights entries.
+    hidden: each array (B, K H), expert k's state in columns [k H, (k + 1) H).
+    -> (outputs (K, T, B, ...) as the module returns them, the gate's (T, B, K), hidden)."""
+    count = num_experts("experts", fields["num_weights"], gate.split)
     stack = nn.vmap(_Expert, variable_axes={"params": 0}, split_rngs={"params": True},
                     in_axes=(0, None, None), out_axes=0, axis_size=count)
     split = tuple(h.reshape(h.shape[0], count, -1).swapaxes(0, 1) for h in hidden)
     outputs, split = stack(**fields, name="Experts")(split, x, resets)
-    gate = jax.nn.softmax(x[..., x.shape[-1] - count:] / temperature, axis=-1)
-    return outputs, gate, tuple(h.swapaxes(0, 1).reshape(h.shape[1], -1) for h in split)
+    shares = gate(x[..., x.shape[-1] - fields["num_weights"]:])
+    return outputs, shares, tuple(h.swapaxes(0, 1).reshape(h.shape[1], -1) for h in split)
 
 
 def _mix(outputs: jax.Array, gate: jax.Array) -> jax.Array:
@@ -155,17 +178,16 @@ class Actor(nn.Module):
     num_weights: int = 0  # ω's entries at the end of obs (conditioned policies)
     conditioning: Conditioning = "input"  # how ω is read (`Torso`, the module docstring)
     head: Literal["gaussian", "categorical"] = "gaussian"
-    expert_temperature: float = 0.1  # the experts' gate, softmax(ω / this)
+    gate: Gate = Gate()  # the experts' (conditioning "experts")
 
     @nn.compact
     def __call__(self, hidden: Hidden, obs: jax.Array, resets: jax.Array):
-        count = num_experts(self.conditioning, self.num_weights)
-        if count > 1:
+        if num_experts(self.conditioning, self.num_weights, self.gate.split) > 1:
             (outs, log_stds), gate, hidden = _mixture(
                 dict(fc_size=self.fc_size, rnn_size=self.rnn_size, cell=self.cell,
                      activation=self.activation, num_weights=self.num_weights, head=self.head,
                      action_size=self.action_size, init_log_std=self.init_log_std),
-                count, self.expert_temperature, hidden, obs, resets)
+                self.gate, hidden, obs, resets)
             out, log_std = _mix(outs, gate), gate @ log_stds
         else:
             (out, log_std), hidden = _actor_outputs(self, hidden, obs, resets)
@@ -203,17 +225,16 @@ class Critic(nn.Module):
     num_values: int = 0
     num_weights: int = 0  # as for the actor
     conditioning: Conditioning = "input"
-    expert_temperature: float = 0.1
+    gate: Gate = Gate()
 
     @nn.compact
     def __call__(self, hidden: Hidden, x: jax.Array, resets: jax.Array):
-        count = num_experts(self.conditioning, self.num_weights)
-        if count > 1:
+        if num_experts(self.conditioning, self.num_weights, self.gate.split) > 1:
             values, gate, hidden = _mixture(
                 dict(fc_size=self.fc_size, rnn_size=self.rnn_size, cell=self.cell,
                      activation=self.activation, num_weights=self.num_weights,
                      num_values=self.num_values),
-                count, self.expert_temperature, hidden, x, resets)
+                self.gate, hidden, x, resets)
             value = _mix(values, gate)
         else:
             value, hidden = _critic_outputs(self, hidden, x, resets)

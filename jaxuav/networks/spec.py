@@ -6,7 +6,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from jaxuav.networks.actor_critic import Actor, num_experts
+from jaxuav.networks.actor_critic import Actor, Gate, num_experts
 from jaxuav.networks.recurrent import hidden_width, initial_hidden
 
 
@@ -28,20 +28,26 @@ class ActorSpec:
     conditioning: str = "input"  # how a conditioned actor reads ω: "input", "film" (`Torso`)
     #   or "experts" (one network per objective, gated by ω: `jaxuav.networks.actor_critic`)
     head: str = "gaussian"  # "gaussian" (continuous actions) or "categorical" (one-hot)
-    expert_temperature: float = 0.1  # the experts' gate softmax(ω / this)
+    expert_temperature: float = 0.1  # the experts' gate (`actor_critic.Gate`)
+    expert_split: int = -1  # -1: an expert per objective; r: two, split at ω_r = expert_split_at
+    expert_split_at: float = 0.1
 
     def build(self) -> Actor:
         return Actor(action_size=self.action_size, fc_size=self.fc_size,
                      rnn_size=self.rnn_size, cell=self.cell, activation=self.activation,
                      init_log_std=self.init_log_std, num_weights=self.num_weights,
                      conditioning=self.conditioning, head=self.head,
-                     expert_temperature=self.expert_temperature)
+                     gate=self.gate)
+
+    @property
+    def gate(self) -> Gate:
+        return Gate(self.expert_temperature, self.expert_split, self.expert_split_at)
 
     def initial_hidden(self, rows: int) -> tuple:
         """The hidden state at an episode start, one row per agent."""
         return initial_hidden(self.cell, rows, hidden_width(
             self.cell, self.rnn_size, self.frames, self.obs_size + self.num_weights,
-            num_experts(self.conditioning, self.num_weights)))
+            num_experts(self.conditioning, self.num_weights, self.expert_split)))
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

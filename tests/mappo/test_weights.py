@@ -237,11 +237,26 @@ def test_film_starts_as_the_input_network_and_learns_through_its_own_layers(tmp_
 
 
 # ------------------------------------------------------ an expert per objective, gated by ω
-def test_experts_are_whole_networks_mixed_by_the_gate_with_their_own_state(tmp_path):
-    """conditioning=experts: the actor's mean and log std, and the critic's values, are
-    softmax(ω / temperature)'s mixture of one whole network per objective, each the plain
-    ("input") network with its own parameters and its own slice of the recurrent state."""
-    config = smoke("weights=conditioned", "conditioning=experts", "expert_temperature=0.2")
+def _softmax_gate(w):
+    return jax.nn.softmax(jnp.asarray(w) / 0.2)
+
+
+def _coverage_split_gate(w):
+    s = jax.nn.sigmoid((w[2] - 0.3) / 0.2)
+    return jnp.array([1 - s, s])
+
+
+@pytest.mark.parametrize("overrides,gate_of,count", [
+    ((), _softmax_gate, 3),  # an expert per objective
+    (("expert_split=coverage", "expert_split_at=0.3"), _coverage_split_gate, 2)])
+def test_experts_are_whole_networks_mixed_by_the_gate_with_their_own_state(
+        tmp_path, overrides, gate_of, count):
+    """conditioning=experts: the actor's mean and log std, and the critic's values, are the
+    fixed gate's mixture of whole networks (one per objective: softmax(ω / temperature); or
+    two split at a weight: sigmoid((ω_r - at) / temperature)), each the plain ("input")
+    network with its own parameters and its own slice of the recurrent state."""
+    config = smoke("weights=conditioned", "conditioning=experts", "expert_temperature=0.2",
+                   *overrides)
     trainer = Trainer(config)
     params = fresh_state(trainer).params
     spec = trainer.actor_spec()
@@ -249,7 +264,7 @@ def test_experts_are_whole_networks_mixed_by_the_gate_with_their_own_state(tmp_p
     n, steps, size = 4, 3, spec.rnn_size
     hidden = tuple(jax.random.normal(jax.random.key(i), h.shape)  # a state mid-episode
                    for i, h in enumerate(spec.initial_hidden(n)))
-    assert [h.shape for h in hidden] == [(n, 3 * size)] * 2  # (h, c) of 3 experts side by side
+    assert [h.shape for h in hidden] == [(n, count * size)] * 2  # (h, c) of each, side by side
     obs = jax.random.normal(jax.random.key(5), (steps, n, spec.obs_size))
     critic_size = params["critic"]["params"]["Experts"]["Torso_0"]["Dense_0"]["kernel"].shape[1]
     state = jax.random.normal(jax.random.key(6), (steps, n, critic_size - 3))  # n envs' global
@@ -259,18 +274,18 @@ def test_experts_are_whole_networks_mixed_by_the_gate_with_their_own_state(tmp_p
              "critic": Critic(spec.fc_size, spec.rnn_size, spec.cell, num_values=3,
                               num_weights=3)}
     experts = {net: [{"params": jax.tree.map(lambda a: a[k], params[net]["params"]["Experts"])}
-                     for k in range(3)] for net in plain}
+                     for k in range(count)] for net in plain}
     assert not np.allclose(experts["actor"][0]["params"]["Dense_0"]["kernel"],
                            experts["actor"][1]["params"]["Dense_0"]["kernel"])  # own draws
 
     for w in ([0.2, 0.3, 0.5], [1.0, 0.0, 0.0]):
         omega = jnp.broadcast_to(jnp.asarray(w), (steps, n, 3))
         x, x_c = jnp.concatenate([obs, omega], -1), jnp.concatenate([state, omega], -1)
-        gate = jax.nn.softmax(jnp.asarray(w) / 0.2)
+        gate = gate_of(jnp.asarray(w))
         dist, new_hidden = spec.build().apply(params["actor"], hidden, x, resets)
         values, _ = trainer.agent.critic.apply(params["critic"], hidden, x_c, resets)
         mean = log_std = value = 0.0
-        for k in range(3):
+        for k in range(count):
             own = tuple(h[:, k * size:(k + 1) * size] for h in hidden)
             d, h_k = plain["actor"].apply(experts["actor"][k], own, x, resets)
             v, _ = plain["critic"].apply(experts["critic"][k], own, x_c, resets)
@@ -285,7 +300,7 @@ def test_experts_are_whole_networks_mixed_by_the_gate_with_their_own_state(tmp_p
     policy = Policy(config, spec, params["actor"])  # a policy file keeps its experts
     policy.save(tmp_path / "experts.policy")
     again = Policy.from_file(tmp_path / "experts.policy")
-    assert again.spec == spec and again.init_hidden(n)[0].shape == (n, 3 * size)
+    assert again.spec == spec and again.init_hidden(n)[0].shape == (n, count * size)
     starts = jnp.ones(n, bool)
     np.testing.assert_array_equal(
         policy.act(obs[0], policy.init_hidden(n), starts, weights=[0, 0, 1])[0],
@@ -294,6 +309,11 @@ def test_experts_are_whole_networks_mixed_by_the_gate_with_their_own_state(tmp_p
         smoke("weights=conditioned", "conditioning=experts", "expert_temperature=0")
     with pytest.raises(ConfigError, match="conditioning: \"experts\" .* needs weights = "):
         smoke("conditioning=experts")
+    with pytest.raises(ConfigError, match="expert_split: 'speed' is not a reward component .*"
+                                          "allowed: time, safety, coverage"):
+        smoke("weights=conditioned", "conditioning=experts", "expert_split=speed")
+    with pytest.raises(ConfigError, match="expert_split: splits the experts of conditioning"):
+        smoke("weights=conditioned", "expert_split=coverage")
 
 
 # ------------------------------------------------------------------ conditioned training
