@@ -488,13 +488,13 @@ class TradeOffProgressInTime(TradeOff):
     # last method keeps one policy for every ω but gives each objective its own actor and
     # critic, gated by ω (conditioning=experts: a mixture of experts with a fixed gate, so the
     # survey and the flight home need not share parameters). Its time expert flew home no
-    # faster (seed 0: 22.0 s at time only, as the one network), though at the gate's 0.1 it
+    # faster (3 seeds: 23.8 s at time only, the one network 21.6 s), though at the gate's 0.1 it
     # alone flies every ω near that corner, so a second diagnostic asks whether a little
     # coverage weight in training is what slows the flight home: the edge-only network with
-    # the coverage weight uniform in [0, 0.1] as well. It flew home as fast (seed 0: 17.8 s at
+    # the coverage weight uniform in [0, 0.1] as well. It flew home as fast (3 seeds: 17.8 s at
     # time first): a little coverage weight is not the cause; ω where surveying pays are. An
     # expert per objective still gives the time expert such ω (those where time weighs most
-    # include (0.5, 0, 0.5)), so the last method splits the simplex where the diagnostics
+    # include (0.6, 0, 0.4)), so the last method splits the simplex where the diagnostics
     # flew home fast: one expert for a coverage weight below 0.2, one above, nearly hard
     # (expert_temperature 0.03: at time first the home expert has 96.6% of the gate).
     methods = {"ω near the corners as relative importance, 4x steps, filter in training": [
