@@ -448,6 +448,7 @@ EDGE_ONLY = "ω on the time-safety edge only (a diagnostic), relative importance
 EXPERTS = "ω near the corners as relative importance, an expert per objective, 4x steps"
 SPLIT = ("ω near the corners as relative importance, two experts split at coverage weight "
          "0.2, 4x steps")
+NO_SCALE = "ω near the corners, 4x steps (ω as given: no objective scale, a diagnostic)"
 EDGE_NEAR = ("ω on the time-safety edge and up to 0.1 coverage weight (a diagnostic), "
              "relative importance, 4x steps")
 
@@ -496,7 +497,11 @@ class TradeOffProgressInTime(TradeOff):
     # expert per objective still gives the time expert such ω (those where time weighs most
     # include (0.6, 0, 0.4)), so the last method splits the simplex where the diagnostics
     # flew home fast: one expert for a coverage weight below 0.2, one above, nearly hard
-    # (expert_temperature 0.03: at time first the home expert has 96.6% of the gate).
+    # (expert_temperature 0.03: at time first the home expert has 96.6% of the gate). Its
+    # home expert flew home no faster either (3 seeds: 21.5 s), so what couples the time
+    # corner to the surveys is not in the parameters but in the batch they share: the last
+    # diagnostic drops the one statistic of the batch that weighs one objective against
+    # another, the per-objective scale (objective_scale=batch), from the corner-drawn method.
     methods = {"ω near the corners as relative importance, 4x steps, filter in training": [
                    *METHODS["ω near the corners"], "objective_scale=batch",
                    "total_timesteps=4000000", "shield=train"],
@@ -524,7 +529,8 @@ class TradeOffProgressInTime(TradeOff):
                SPLIT: [*METHODS["ω near the corners"], "objective_scale=batch",
                        "total_timesteps=4000000", "conditioning=experts",
                        "expert_split=coverage", "expert_split_at=0.2",
-                       "expert_temperature=0.03"]}
+                       "expert_temperature=0.03"],
+               NO_SCALE: [*METHODS["ω near the corners"], "total_timesteps=4000000"]}
     ablations = {**TradeOff.ablations,
                  "ω through FiLM (conditioning = film)": (
                      "ω near the corners as relative importance through FiLM, 4x steps",
@@ -538,7 +544,9 @@ class TradeOffProgressInTime(TradeOff):
                  "a coverage weight up to 0.1 beside the time-safety edge": (
                      EDGE_NEAR, EDGE_ONLY),
                  "two experts split at coverage weight 0.2": (
-                     SPLIT, "ω near the corners as relative importance, 4x steps")}
+                     SPLIT, "ω near the corners as relative importance, 4x steps"),
+                 "ω as given, no objective scale (objective_scale = none)": (
+                     NO_SCALE, "ω near the corners as relative importance, 4x steps")}
     quick_methods = QUICK_METHODS[1:]  # --quick: the code paths are the trade-off's own
     check = CHECK[:1]
     objectives = ["env.progress_in_time=true"]
