@@ -502,6 +502,7 @@ class TradeOffProgressInTime(TradeOff):
     # corner to the surveys is not in the parameters but in the batch they share: the last
     # diagnostic drops the one statistic of the batch that weighs one objective against
     # another, the per-objective scale (objective_scale=batch), from the corner-drawn method.
+    # It flew home in 20.1 s and surveyed at no ω: half the slowdown is the scale's.
     methods = {"ω near the corners as relative importance, 4x steps, filter in training": [
                    *METHODS["ω near the corners"], "objective_scale=batch",
                    "total_timesteps=4000000", "shield=train"],
