@@ -51,6 +51,9 @@ def problems(c: Config, env_ok: bool = True) -> list[str]:
          f"objective_scale: \"{c.objective_scale}\" scales each reward component's "
          f"advantage, which needs the vector critic (weights = \"conditioned\" or "
          f"value_head = \"vector\")")
+    need(c.advantage_groups == "batch" or c.weights == "conditioned",
+         f"advantage_groups: \"{c.advantage_groups}\" groups episodes by their own ω, which "
+         f"needs weights = \"conditioned\", got weights = \"{c.weights}\"")
     need(c.network.conditioning == "input" or c.weights == "conditioned",
          f"conditioning: \"{c.network.conditioning}\" is how a weight-conditioned network "
          f"reads ω; it needs weights = \"conditioned\", got weights = \"{c.weights}\"")
@@ -60,6 +63,9 @@ def problems(c: Config, env_ok: bool = True) -> list[str]:
     need(not c.network.expert_split or c.network.conditioning == "experts",
          f"expert_split: splits the experts of conditioning = \"experts\", got conditioning "
          f"= \"{c.network.conditioning}\"")
+    need(c.ppo.episode_min_steps >= 1,
+         f"episode_min_steps: the steps below which a piece of an episode weighs by its "
+         f"steps (loss_weighting = \"episode\") must be >= 1, got {c.ppo.episode_min_steps}")
     need(c.chunk_length >= 0, f"chunk_length: must be >= 0 (0: the whole rollout), "
                               f"got {c.chunk_length}")
     need(c.network.frames >= 1, f"frames: must be >= 1 (1: no frame stacking), got "

@@ -88,6 +88,16 @@ class PPOConfig:
     # does not shrink the policy's step
     grad_clip: Literal["joint", "separate"] = "joint"
     normalize_advantages: bool = True
+    # How the steps of a batch weigh in the policy loss. step: each step alike (so an episode
+    #   weighs by its length); episode: each episode alike, its steps' advantages multiplied
+    #   by 1 / its steps in the rollout (a piece cut by the rollout's end counts as an episode;
+    #   pieces shorter than episode_min_steps weigh by their steps), the weights scaled to a
+    #   mean of 1 over the batch. Under weight conditioning each episode is one ω, and with
+    #   step weighting the ω whose episodes are long (a survey) outweigh those whose episodes
+    #   are short (a flight home): episode weighting gives every ω drawn the same share of
+    #   the update, as a per-sequence mean does in policy-gradient fine-tuning.
+    loss_weighting: Literal["step", "episode"] = "step"
+    episode_min_steps: int = 20
 
 
 @dataclass(frozen=True)
@@ -109,6 +119,13 @@ class MORLConfig:
     # update's batch first, so that ω is the objectives' relative importance (needs the
     # vector critic)
     objective_scale: Literal["none", "batch"] = "none"
+    # batch: the objective scale and the advantage normalisation are the whole batch's, each
+    # step weighing alike; largest_weight: the batch's episodes are grouped by ω's largest
+    # weight (time first, safety first, coverage first; a tie goes to the first), each group
+    # gets its own scale and normalisation, and each weighs alike in the policy loss, as if
+    # each had a batch of its own (per-task normalisation as in multi-task RL, Hessel et al.
+    # 2019), so that the ω whose episodes are long do not outweigh the others
+    advantage_groups: Literal["batch", "largest_weight"] = "batch"
 
 
 @dataclass(frozen=True)

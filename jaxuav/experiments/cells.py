@@ -24,7 +24,8 @@ from jaxuav.experiments.grid import Cell, differences
 from jaxuav.front import fly
 from jaxuav.host.compiled import CompileCache
 from jaxuav.host.session import train
-from jaxuav.policy import POLICY_FILE, Policy  # the final policy, beside a cell's record
+from jaxuav.policy import POLICY_FILE, Policy, split_by_weight  # the final policy,
+#   beside a cell's record
 
 EVAL_SEED = 1000
 # The key of the scenarios a choice (e.g. rnn-placement's best LSTM placement) is made on:
@@ -150,6 +151,32 @@ def fly_cell(trained: Cell, scene: str, shielded: bool, episodes: int,
             "eval_seed": eval_seed, **paired_spec(episodes, paired)}
     name = f"fly-{trained.name}-on-{scene}{'-filtered' if shielded else ''}"
     return Cell(name + _episodes_tag(spec), spec, _fly, 0.02 * episodes / 1000)
+
+
+def compose_cell(label: str, low: Cell, high: Cell, component: str, at: float,
+                 temperature: float = 0.005) -> Cell:
+    """One policy of two finished conditioned training cells, `low` flying where ω's
+    `component` weight is below `at` and `high` above (`jaxuav.policy.split_by_weight`); its
+    policy file lies beside its record, as a training cell's does, so it flies as one.
+    Named "compose-<label>-s<high's seed>" (the members' names are too long to join)."""
+    config = jconfig.override(jconfig.from_dict(high.spec["config"]), [
+        "conditioning=experts", f"expert_split={component}", f"expert_split_at={at}",
+        f"expert_temperature={temperature}"])
+    spec = {"kind": "compose", "low": low.name, "high": high.name, "component": component,
+            "at": at, "temperature": temperature, "config": config.to_dict()}
+    return Cell(f"compose-{label}-s{config.seed}", spec, _compose, 0.01, (POLICY_FILE,))
+
+
+def _compose(spec: dict, cell_dir: Path) -> dict:
+    members = [cell_dir.parent / spec[side] for side in ("low", "high")]
+    missing = [m.name for m in members if not (m / POLICY_FILE).exists()]
+    if missing:
+        raise CellFailed(f"{cell_dir.name}: its members are not trained yet "
+                         f"({', '.join(missing)}); rerun once they are")
+    both = split_by_weight(*(frozen_policy(m) for m in members), spec["component"], spec["at"],
+                           spec["temperature"])
+    both.save(cell_dir / POLICY_FILE)
+    return {"members": [spec["low"], spec["high"]]}
 
 
 def front_cell(trained: Cell, grid: np.ndarray, shielded: bool, episodes: int) -> Cell:

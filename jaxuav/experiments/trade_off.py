@@ -37,7 +37,7 @@ import numpy as np
 
 from jaxuav import pareto
 from jaxuav.experiments import report as rp
-from jaxuav.experiments.cells import fly_cell, front_cell
+from jaxuav.experiments.cells import compose_cell, fly_cell, front_cell
 from jaxuav.experiments.experiment import Context, Experiment, missing
 from jaxuav.front import contrasts
 from jaxuav.stats import paired, rate
@@ -83,6 +83,9 @@ class TradeOff(Experiment):
     ablations = {"ω as relative importance (objective_scale = batch)":
                  ("ω as relative importance", "uniform ω")}
     objectives: list[str] = []  # env overrides of every cell: how the objectives are defined
+    # Methods that are two methods' policies flown as one, split by a weight:
+    # {method: (cell tag, method below the split, method above, component, split weight)}.
+    composed: dict[str, tuple] = {}
 
     def fixed_groups(self, ctx: Context) -> dict[tuple, list]:
         """{(ω, variant): training cells per seed} (variants: VARIANTS)."""
@@ -95,8 +98,15 @@ class TradeOff(Experiment):
                          for s in seeds] for w, v in which}
 
     def method_groups(self, ctx: Context) -> dict[str, list]:
-        return {m: [self.train(ctx, o, s) for s in range(ctx.num_seeds(MIN_SEEDS))]
-                for m, o in self.methods.items() if not ctx.quick or m in self.quick_methods}
+        """{method: its policy's cells per seed}: training cells, then the compositions of two
+        methods' policies of the same seed (`composed`)."""
+        groups = {m: [self.train(ctx, o, s) for s in range(ctx.num_seeds(MIN_SEEDS))]
+                  for m, o in self.methods.items() if not ctx.quick or m in self.quick_methods}
+        for m, (tag, low, high, component, at) in self.composed.items():
+            if low in groups and high in groups:
+                groups[m] = [compose_cell(tag, a, b, component, at)
+                             for a, b in zip(groups[low], groups[high])]
+        return groups
 
     def check_cells(self, ctx: Context) -> dict[tuple, object]:
         return {w: self.train(ctx, [f"env.reward_weights={list(w)}",
@@ -309,7 +319,8 @@ class TradeOff(Experiment):
     # ------------------------------------------------------------------------------ figures
     def _figures(self, ctx, records, fixed, methods):
         def curves(cells):
-            return [records[c.name]["result"]["curve"] for c in cells if c.name in records]
+            return [records[c.name]["result"]["curve"] for c in cells
+                    if c.name in records and "curve" in records[c.name]["result"]]
 
         panels = {"safety weight 0.25": {}, "safety weight 0.5": {},
                   "safety weight 0.75-1": {}, "no safety weight, filter in training": {},
@@ -448,6 +459,12 @@ EDGE_ONLY = "ω on the time-safety edge only (a diagnostic), relative importance
 EXPERTS = "ω near the corners as relative importance, an expert per objective, 4x steps"
 SPLIT = ("ω near the corners as relative importance, two experts split at coverage weight "
          "0.2, 4x steps")
+EPISODES = ("ω near the corners as relative importance, a quarter at the corners, each episode "
+            "alike, 4x steps")
+GROUPS = ("ω near the corners as relative importance, a quarter at the corners, each largest "
+          "weight's episodes as a batch of their own, 4x steps")
+APART = ("two policies trained apart: the edge with a little coverage weight below a coverage "
+         "weight of 0.175, the corner-drawn method above, 8M steps in all")
 NO_SCALE = "ω near the corners, 4x steps (ω as given: no objective scale, a diagnostic)"
 EDGE_NEAR = ("ω on the time-safety edge and up to 0.1 coverage weight (a diagnostic), "
              "relative importance, 4x steps")
@@ -531,7 +548,13 @@ class TradeOffProgressInTime(TradeOff):
                        "total_timesteps=4000000", "conditioning=experts",
                        "expert_split=coverage", "expert_split_at=0.2",
                        "expert_temperature=0.03"],
-               NO_SCALE: [*METHODS["ω near the corners"], "total_timesteps=4000000"]}
+               NO_SCALE: [*METHODS["ω near the corners"], "total_timesteps=4000000"],
+               EPISODES: [*METHODS["ω near the corners"], "objective_scale=batch",
+                          "total_timesteps=4000000", "weights_corners=0.25",
+                          "loss_weighting=episode"],
+               GROUPS: [*METHODS["ω near the corners"], "objective_scale=batch",
+                        "total_timesteps=4000000", "weights_corners=0.25",
+                        "advantage_groups=largest_weight"]}
     ablations = {**TradeOff.ablations,
                  "ω through FiLM (conditioning = film)": (
                      "ω near the corners as relative importance through FiLM, 4x steps",
@@ -547,7 +570,14 @@ class TradeOffProgressInTime(TradeOff):
                  "two experts split at coverage weight 0.2": (
                      SPLIT, "ω near the corners as relative importance, 4x steps"),
                  "ω as given, no objective scale (objective_scale = none)": (
-                     NO_SCALE, "ω near the corners as relative importance, 4x steps")}
+                     NO_SCALE, "ω near the corners as relative importance, 4x steps"),
+                 "each episode alike in the policy loss (loss_weighting = episode)": (
+                     EPISODES, CORNERS_DRAWN),
+                 "each largest weight's episodes as a batch of their own "
+                 "(advantage_groups = largest_weight)": (GROUPS, CORNERS_DRAWN),
+                 "the edge network below a coverage weight of 0.175": (APART, CORNERS_DRAWN)}
+    composed = {APART: ("edge-near-below-coverage-0.175", EDGE_NEAR, CORNERS_DRAWN, "coverage",
+                        0.175)}
     quick_methods = QUICK_METHODS[1:]  # --quick: the code paths are the trade-off's own
     check = CHECK[:1]
     objectives = ["env.progress_in_time=true"]

@@ -151,7 +151,8 @@ class Trainer:
         carry, tr, last_value = rollout(self.agent, self.env, state.params, self.env_params,
                                         state.env, k_roll, c.num_steps)
         batch = make_batch(tr, last_value, c.ppo, self.advantage_weights(tr),
-                           scale_objectives=c.objective_scale == "batch")
+                           scale_objectives=c.objective_scale == "batch",
+                           **self.advantage_groups(tr))
         params, opt_state, stats = ppo_update(self.agent, self.optimizer, state.params,
                                               state.opt_state, batch, k_upd, c.ppo,
                                               c.sequence_length)
@@ -172,6 +173,14 @@ class Trainer:
         if self.config.weights == "conditioned":
             return tr.info["reward_weights"]
         return jnp.asarray(self.env_params.reward_weights, jnp.float32)
+
+    def advantage_groups(self, tr) -> dict:
+        """make_batch's groups: with advantage_groups = "largest_weight", each step's episode's
+        largest weight, (T, E) of R groups; else none (one group)."""
+        if self.config.advantage_groups == "batch":
+            return {}
+        weights = tr.info["reward_weights"]
+        return {"groups": jnp.argmax(weights, -1), "num_groups": weights.shape[-1]}
 
     def run(self, state: RunnerState, num_updates: int) -> tuple[RunnerState, dict]:
         """num_updates updates in one lax.scan; metrics stacked to (num_updates,)."""

@@ -41,7 +41,8 @@ def to_sequences(batch: Batch, length: int) -> Batch:
 
 
 def make_batch(tr: Transition, last_value: jax.Array, config: PPOConfig,
-               weights: jax.Array | None = None, scale_objectives: bool = False) -> Batch:
+               weights: jax.Array | None = None, scale_objectives: bool = False,
+               groups: jax.Array | None = None, num_groups: int = 1) -> Batch:
     """GAE over the rollout; truncated steps bootstrap from V(final observation).
 
     weights None: the scalar critic, GAE of the team reward. Otherwise the vector critic
@@ -54,6 +55,12 @@ def make_batch(tr: Transition, last_value: jax.Array, config: PPOConfig,
     each component's advantage is divided by its standard deviation over the batch (active
     agents) before the weighting, so ω weighs objectives of any scale by relative importance
     (the advantages are then unchanged by scaling one component's rewards).
+
+    groups (T, E) ints in [0, num_groups), None: one group. The objective scale and the
+    advantage normalisation are computed over each group's steps apart, and with more than
+    one group each group weighs alike in the policy loss (the advantages of a group with a
+    share s of the active agents' steps are multiplied by 1 / (s G) for the G groups that
+    have steps), as if each group had a batch of its own.
     """
     next_values = jnp.concatenate([tr.value[1:], last_value[None]], axis=0)
     next_values = jnp.where(_expand(tr.truncated, next_values.ndim), tr.final_value,
@@ -68,31 +75,63 @@ def make_batch(tr: Transition, last_value: jax.Array, config: PPOConfig,
     adv, targets = compute_gae(rewards, tr.value, next_values, term, end, config.gamma,
                                config.gae_lambda)
     n = tr.active.shape[-1]
+    groups = jnp.zeros(tr.reward.shape, jnp.int32) if groups is None else groups
+    member = jax.nn.one_hot(groups, num_groups, dtype=adv.dtype)  # (T, E, G)
+    active = tr.active.astype(adv.dtype)
     if weights is not None:
         if scale_objectives:
-            adv = adv / (_masked_std(adv, tr.active) + 1e-8)
+            # K = N: a value per agent, counted where the agent flies; K = 1: every step.
+            mask = active if adv.shape[2] == n else jnp.ones(adv.shape[:3], adv.dtype)
+            adv = adv / (_group_moments(adv, mask, member)[1] + 1e-8)
         omega = jnp.broadcast_to(weights, tr.reward.shape + weights.shape[-1:])  # (T, E, R)
         adv = jnp.einsum("tekr,ter->tek", adv, omega)
     k = adv.shape[-1]
     adv = jnp.broadcast_to(adv, adv.shape[:-1] + (n,)) if k == 1 else adv
     if config.normalize_advantages:
-        mask = tr.active.astype(adv.dtype)
-        mean = jnp.sum(adv * mask) / jnp.maximum(mask.sum(), 1.0)
-        std = jnp.sqrt(jnp.sum(((adv - mean) * mask) ** 2) / jnp.maximum(mask.sum(), 1.0))
-        adv = (adv - mean) / (std + 1e-8)
+        mean, std = _group_moments(adv[..., None], active, member)
+        adv = (adv - mean[..., 0]) / (std[..., 0] + 1e-8)
+    if num_groups > 1:
+        count = jnp.einsum("ten,teg->g", active, member)
+        share = count / jnp.maximum(count.sum(), 1.0)
+        weight = jnp.where(count > 0, 1.0 / (jnp.maximum(share, 1e-12)
+                                             * jnp.maximum((count > 0).sum(), 1)), 0.0)
+        adv = adv * (member @ weight)[..., None]
+    if config.loss_weighting == "episode":
+        adv = adv * episode_weights(tr.starts, tr.active, config.episode_min_steps)[..., None]
     return Batch(tr=tr, advantages=adv, targets=targets)
 
 
-def _masked_std(adv: jax.Array, active: jax.Array) -> jax.Array:
-    """(R,) standard deviation of each component of adv (T, E, K, R) over the batch: over the
-    active agents' entries where K = N (a value per agent), over every step where K = 1."""
-    if adv.shape[2] == active.shape[-1]:
-        mask = active.astype(adv.dtype)[..., None]
-    else:
-        mask = jnp.ones(adv.shape[:3] + (1,), adv.dtype)
-    count = jnp.maximum(mask.sum(), 1.0)
-    mean = jnp.sum(adv * mask, axis=(0, 1, 2)) / count
-    return jnp.sqrt(jnp.sum(((adv - mean) * mask) ** 2, axis=(0, 1, 2)) / count)
+def episode_weights(starts: jax.Array, active: jax.Array, min_steps: int) -> jax.Array:
+    """(T, E) weight of each step so that every episode weighs alike in the policy loss:
+    1 / max(steps of its episode in this rollout, min_steps), scaled to a mean of 1 over the
+    active agents' steps (active (T, E, N)). An episode is a run of steps of one env from a
+    `starts` (T, E) to the next; the rollout's first steps continue one from the last update.
+    Multiplying an advantage by a positive weight weighs its step's clipped PPO term by it."""
+    t, e = starts.shape
+    piece = jnp.cumsum(starts, axis=0) + jnp.arange(e) * (t + 1)  # (T, E) ids, unique per env
+    steps = jax.ops.segment_sum(jnp.ones(t * e), piece.reshape(-1), num_segments=e * (t + 1))
+    weight = 1.0 / jnp.maximum(steps[piece], min_steps)
+    count = active.sum(-1).astype(weight.dtype)  # (T, E) agents flying at each step
+    return weight * jnp.maximum(count.sum(), 1.0) / jnp.maximum(jnp.sum(weight * count), 1e-12)
+
+
+def _group_moments(x: jax.Array, mask: jax.Array, member: jax.Array
+                   ) -> tuple[jax.Array, jax.Array]:
+    """Mean and standard deviation of each component of x (T, E, K, R) over the entries
+    where mask (T, E, K) is 1, per group (member (T, E, G), one-hot); returned per step,
+    (T, E, 1, R) each: the statistics of the step's own group ((R,) with one group)."""
+    if member.shape[-1] == 1:  # one group: plain sums (the same numbers as before groups)
+        mask = mask[..., None]
+        count = jnp.maximum(mask.sum(), 1.0)
+        mean = jnp.sum(x * mask, axis=(0, 1, 2)) / count
+        std = jnp.sqrt(jnp.sum(((x - mean) * mask) ** 2, axis=(0, 1, 2)) / count)
+        return mean, std
+    weight = mask[..., None] * member[:, :, None, :]  # (T, E, K, G)
+    count = jnp.maximum(weight.sum((0, 1, 2)), 1.0)[:, None]  # (G, 1)
+    mean = jnp.einsum("tekg,tekr->gr", weight, x) / count
+    per_step = lambda stat: jnp.einsum("teg,gr->ter", member, stat)[:, :, None, :]
+    var = jnp.einsum("tekg,tekr->gr", weight, (x - per_step(mean)) ** 2) / count
+    return per_step(mean), per_step(jnp.sqrt(var))
 
 
 def _expand(x: jax.Array, ndim: int) -> jax.Array:

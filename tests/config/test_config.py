@@ -42,6 +42,8 @@ BAD = [
     (["gae_lambda=nan"], "gae_lambda", "finite"),
     (["init_log_std=-inf"], "init_log_std", "finite"),
     (["max_grad_norm=inf"], "max_grad_norm", "finite"),
+    (["loss_weighting=trajectory"], "loss_weighting", "episode"),
+    (["episode_min_steps=0"], "episode_min_steps", ">= 1"),
 ]
 
 

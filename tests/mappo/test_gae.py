@@ -95,3 +95,50 @@ def test_to_sequences_cuts_each_env_rollout_into_consecutive_chunks():
     np.testing.assert_array_equal(seq[:, 1], [1, 11, 21])  # chunk 0, env 1
     np.testing.assert_array_equal(seq[:, 2], [30, 40, 50])  # chunk 1, env 0
     np.testing.assert_array_equal(seq[:, 3], [31, 41, 51])
+
+
+def numpy_episode_weights(starts, active, min_steps):
+    """Reference: walk each env's steps, cutting at every start; weigh a piece's steps by
+    1 / max(its length, min_steps), then scale to a mean of 1 over flying agents' steps."""
+    T, E = starts.shape
+    w = np.zeros((T, E))
+    for e in range(E):
+        cuts = [0] + [t for t in range(1, T) if starts[t, e]] + [T]
+        for a, b in zip(cuts[:-1], cuts[1:]):
+            w[a:b, e] = 1.0 / max(b - a, min_steps)
+    count = active.sum(-1)
+    return w * count.sum() / (w * count).sum()
+
+
+def test_episode_weighting_gives_every_episode_the_same_share_of_the_policy_loss():
+    from jaxuav.mappo.update import episode_weights
+
+    rng = np.random.default_rng(1)
+    T, E, N = 40, 3, 2
+    starts = rng.random((T, E)) < 0.15
+    starts[0, 0] = True  # env 0 starts an episode at the rollout's first step; others continue
+    active = rng.random((T, E, N)) < 0.8
+    w = np.asarray(episode_weights(jnp.asarray(starts), jnp.asarray(active), 4))
+    np.testing.assert_allclose(w, numpy_episode_weights(starts, active, 4), rtol=1e-5)
+    # Pieces of at least min_steps steps have the same total weight whatever their length.
+    long = starts.copy()
+    long[:, :] = False
+    long[[0, 5, 25], 0] = True  # env 0: pieces of 5, 20 and 15 steps
+    w = np.asarray(episode_weights(jnp.asarray(long), jnp.ones((T, E, N), bool), 4))
+    np.testing.assert_allclose([w[0:5, 0].sum(), w[5:25, 0].sum(), w[25:, 0].sum()],
+                               w[:, 1].sum(), rtol=1e-5)  # env 1: one piece of 40 steps
+    assert abs(w.mean() - 1.0) < 1e-5
+
+    # make_batch multiplies the normalised advantages by them (step weighting: unchanged).
+    config = load(None, ["gamma=0.9", "gae_lambda=0.9"])
+    tr = _Tr(value=jnp.asarray(rng.normal(size=(T, E, 1)), jnp.float32),
+             reward=jnp.asarray(rng.normal(size=(T, E)), jnp.float32),
+             truncated=jnp.zeros((T, E), bool), terminated=jnp.asarray(np.roll(starts, -1, 0)),
+             episode_end=jnp.asarray(np.roll(starts, -1, 0)),
+             final_value=jnp.zeros((T, E, 1)), active=jnp.asarray(active),
+             starts=jnp.asarray(starts))
+    step = make_batch(tr, jnp.zeros((E, 1)), config)
+    episode = make_batch(tr, jnp.zeros((E, 1)), config.replace(loss_weighting="episode",
+                                                               episode_min_steps=4))
+    expected = np.asarray(step.advantages) * numpy_episode_weights(starts, active, 4)[..., None]
+    np.testing.assert_allclose(np.asarray(episode.advantages), expected, rtol=1e-4, atol=1e-5)

@@ -156,6 +156,40 @@ def test_objective_scale_weighs_standardised_components_and_ignores_their_scale(
         smoke("objective_scale=batch")
 
 
+def test_advantage_groups_scale_normalise_and_weigh_each_group_as_its_own_batch(
+        vector_rollout):
+    # advantage_groups: each group's A_ω = Σ_r ω_r A_r / std_g(A_r), normalised over the
+    # group's active agents, then multiplied by 1 / (share_g G), so every group weighs alike.
+    config, trainer, _, tr, last = vector_rollout
+    config = config.replace(normalize_advantages=True)
+    T, E = tr.reward.shape
+    groups = np.arange(E)[None, :].repeat(T, 0) % 3  # envs 0, 3: group 0; ...
+    groups[: T // 2, 1] = 0  # env 1 starts in group 0: groups of unequal size
+    omega = np.asarray(jax.random.dirichlet(jax.random.key(1), jnp.ones(3), (T, E)))
+    raw = config.replace(normalize_advantages=False)
+    parts = np.stack([np.asarray(make_batch(tr, last, raw, jnp.eye(3)[r]).advantages)
+                      for r in range(3)], -1)[:, :, 0]  # (T, E, R): K = 1, every step
+    active = np.asarray(tr.active)
+    expected = np.zeros(active.shape)
+    for g in range(3):
+        where = groups == g
+        a = (parts / parts[where].std(axis=0)) * omega
+        a = np.broadcast_to(a.sum(-1)[..., None], active.shape)
+        on = active & where[..., None]
+        a = (a - a[on].mean()) / a[on].std()
+        expected = np.where(where[..., None], a / (on.sum() / active.sum() * 3), expected)
+    got = make_batch(tr, last, config, jnp.asarray(omega), scale_objectives=True,
+                     groups=jnp.asarray(groups), num_groups=3).advantages
+    np.testing.assert_allclose(np.asarray(got), expected, rtol=1e-3, atol=1e-4)
+    # The trainer groups each step by its episode's largest weight.
+    grouped = Trainer(smoke("weights=conditioned", "advantage_groups=largest_weight"))
+    w = jnp.array([[[0.2, 0.7, 0.1], [0.5, 0.1, 0.4]]])
+    out = grouped.advantage_groups(type("Tr", (), {"info": {"reward_weights": w}}))
+    assert out["num_groups"] == 3 and out["groups"].tolist() == [[1, 0]]
+    with pytest.raises(ConfigError, match="advantage_groups: .* needs weights"):
+        smoke("advantage_groups=largest_weight")
+
+
 def test_fixed_weights_vector_critic_equals_scalar_critic_on_the_actor(vector_rollout):
     # GAE is linear: a scalar critic whose value is ω·V gives the same advantages, so the same
     # actor loss and actor gradients. The critic loss is the sum over components of each
