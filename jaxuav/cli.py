@@ -12,7 +12,7 @@ COMMANDS = {
     "demo": "fly the reference controller once and draw it (python -m jaxuav.demo)",
     "experiments": "run the paper's experiments, resumably (python -m jaxuav.experiments)",
     "export": "a trained policy as one ONNX or jax.export file (python -m jaxuav.export)",
-    "compose": "two conditioned policies as one, split by a weight (python -m jaxuav.compose)",
+    "compose": "policies trained apart as one, by regions of ω (python -m jaxuav.compose)",
     "mission": "the flown paths as MAVLink and QGroundControl missions (python -m jaxuav.mission)",
 }
 

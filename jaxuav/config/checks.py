@@ -60,6 +60,19 @@ def problems(c: Config, env_ok: bool = True) -> list[str]:
     need(c.network.expert_temperature > 0,
          f"expert_temperature: the experts' gate softmax(ω / expert_temperature) needs a "
          f"value > 0, got {c.network.expert_temperature}")
+    try:
+        regions = c.network.regions()
+        need(all(0.0 < least < 1.0 for _, least in regions),
+             f"expert_regions: each region's least weight must lie in (0, 1), got "
+             f"{c.network.expert_regions!r}")
+    except ValueError as err:
+        regions = ()
+        p.append(f"expert_regions: {err}; write component=weight,... (e.g. "
+                 f"\"safety=0.95,coverage=0.175\")")
+    need(not regions or (c.network.conditioning == "experts" and not c.network.expert_split),
+         f"expert_regions: regions of the experts of conditioning = \"experts\", without "
+         f"expert_split; got conditioning = \"{c.network.conditioning}\", expert_split = "
+         f"\"{c.network.expert_split}\"")
     need(not c.network.expert_split or c.network.conditioning == "experts",
          f"expert_split: splits the experts of conditioning = \"experts\", got conditioning "
          f"= \"{c.network.conditioning}\"")
@@ -107,6 +120,13 @@ def _with_env(c: Config) -> list[str]:
                  f"have none")
     if c.network.expert_split and c.network.expert_split not in names:
         p.append(f"expert_split: {c.network.expert_split!r} is not a reward component of "
+                 f"{c.env.id}; allowed: {', '.join(names)}")
+    try:
+        unknown = [name for name, _ in c.network.regions() if name not in names]
+    except ValueError:
+        unknown = []  # reported above
+    if unknown:
+        p.append(f"expert_regions: {', '.join(map(repr, unknown))} not a reward component of "
                  f"{c.env.id}; allowed: {', '.join(names)}")
     if c.weights == "conditioned" and c.weights_distribution == "box":
         r, low, high = len(names), c.weights_low, c.weights_high

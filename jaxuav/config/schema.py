@@ -63,6 +63,20 @@ class NetworkConfig:
     #   component's weight, the second taking over above expert_split_at
     #   (sigmoid((ω_r - expert_split_at) / expert_temperature)); "": an expert per objective
     expert_split_at: float = 0.1
+    # Regions instead: "safety=0.95,coverage=0.175" gives three experts, the first flying the
+    #   ω whose safety weight is at least 0.95, the second of the rest those whose coverage
+    #   weight is at least 0.175, the third the rest (`actor_critic.Gate`); "": none
+    expert_regions: str = ""
+
+    def regions(self) -> tuple[tuple[str, float], ...]:
+        """expert_regions as ((component, least weight), ...); ValueError if malformed."""
+        out = []
+        for part in filter(None, (p.strip() for p in self.expert_regions.split(","))):
+            name, sep, least = part.partition("=")
+            if not sep or not name.strip():
+                raise ValueError(f"{part!r} is not component=weight")
+            out.append((name.strip(), float(least)))
+        return tuple(out)
 
 
 @dataclass(frozen=True)

@@ -24,7 +24,7 @@ from jaxuav.experiments.grid import Cell, differences
 from jaxuav.front import fly
 from jaxuav.host.compiled import CompileCache
 from jaxuav.host.session import train
-from jaxuav.policy import POLICY_FILE, Policy, split_by_weight  # the final policy,
+from jaxuav.policy import POLICY_FILE, Policy, compose_by_regions  # the final policy,
 #   beside a cell's record
 
 EVAL_SEED = 1000
@@ -153,30 +153,33 @@ def fly_cell(trained: Cell, scene: str, shielded: bool, episodes: int,
     return Cell(name + _episodes_tag(spec), spec, _fly, 0.02 * episodes / 1000)
 
 
-def compose_cell(label: str, low: Cell, high: Cell, component: str, at: float,
+def compose_cell(label: str, members: list[Cell], where: list[tuple[str, float]],
                  temperature: float = 0.005) -> Cell:
-    """One policy of two finished conditioned training cells, `low` flying where ω's
-    `component` weight is below `at` and `high` above (`jaxuav.policy.split_by_weight`); its
-    policy file lies beside its record, as a training cell's does, so it flies as one.
-    Named "compose-<label>-s<high's seed>" (the members' names are too long to join)."""
-    config = jconfig.override(jconfig.from_dict(high.spec["config"]), [
-        "conditioning=experts", f"expert_split={component}", f"expert_split_at={at}",
+    """One policy of finished conditioned training cells, member k flying the ω whose
+    where[k] component weighs at least its value, the last the rest
+    (`jaxuav.policy.compose_by_regions`); its policy file lies beside its record, as a
+    training cell's does, so it flies as one. Named "compose-<label>-s<its first member's
+    seed>" (the members' names are too long to join)."""
+    regions = ",".join(f"{c}={w}" for c, w in where)
+    config = jconfig.override(jconfig.from_dict(members[0].spec["config"]), [
+        "conditioning=experts", f"expert_regions={regions}",
         f"expert_temperature={temperature}"])
-    spec = {"kind": "compose", "low": low.name, "high": high.name, "component": component,
-            "at": at, "temperature": temperature, "config": config.to_dict()}
+    spec = {"kind": "compose", "members": [m.name for m in members],
+            "where": [[c, w] for c, w in where], "temperature": temperature,
+            "config": config.to_dict()}
     return Cell(f"compose-{label}-s{config.seed}", spec, _compose, 0.01, (POLICY_FILE,))
 
 
 def _compose(spec: dict, cell_dir: Path) -> dict:
-    members = [cell_dir.parent / spec[side] for side in ("low", "high")]
+    members = [cell_dir.parent / name for name in spec["members"]]
     missing = [m.name for m in members if not (m / POLICY_FILE).exists()]
     if missing:
         raise CellFailed(f"{cell_dir.name}: its members are not trained yet "
                          f"({', '.join(missing)}); rerun once they are")
-    both = split_by_weight(*(frozen_policy(m) for m in members), spec["component"], spec["at"],
-                           spec["temperature"])
-    both.save(cell_dir / POLICY_FILE)
-    return {"members": [spec["low"], spec["high"]]}
+    one = compose_by_regions([frozen_policy(m) for m in members], spec["where"],
+                             spec["temperature"])
+    one.save(cell_dir / POLICY_FILE)
+    return {"members": spec["members"]}
 
 
 def front_cell(trained: Cell, grid: np.ndarray, shielded: bool, episodes: int) -> Cell:

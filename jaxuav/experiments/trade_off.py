@@ -83,8 +83,8 @@ class TradeOff(Experiment):
     ablations = {"ω as relative importance (objective_scale = batch)":
                  ("ω as relative importance", "uniform ω")}
     objectives: list[str] = []  # env overrides of every cell: how the objectives are defined
-    # Methods that are two methods' policies flown as one, split by a weight:
-    # {method: (cell tag, method below the split, method above, component, split weight)}.
+    # Methods that are other methods' policies flown as one, by regions of ω: {method: (cell
+    # tag, member methods, [(component, least weight) of each member but the last])}.
     composed: dict[str, tuple] = {}
 
     def fixed_groups(self, ctx: Context) -> dict[tuple, list]:
@@ -102,10 +102,10 @@ class TradeOff(Experiment):
         methods' policies of the same seed (`composed`)."""
         groups = {m: [self.train(ctx, o, s) for s in range(ctx.num_seeds(MIN_SEEDS))]
                   for m, o in self.methods.items() if not ctx.quick or m in self.quick_methods}
-        for m, (tag, low, high, component, at) in self.composed.items():
-            if low in groups and high in groups:
-                groups[m] = [compose_cell(tag, a, b, component, at)
-                             for a, b in zip(groups[low], groups[high])]
+        for m, (tag, members, where) in self.composed.items():
+            if all(member in groups for member in members):
+                groups[m] = [compose_cell(tag, list(cells), where)
+                             for cells in zip(*(groups[member] for member in members))]
         return groups
 
     def check_cells(self, ctx: Context) -> dict[tuple, object]:
@@ -465,6 +465,10 @@ GROUPS = ("ω near the corners as relative importance, a quarter at the corners,
           "weight's episodes as a batch of their own, 4x steps")
 APART = ("two policies trained apart: the edge with a little coverage weight below a coverage "
          "weight of 0.175, the corner-drawn method above, 8M steps in all")
+HOVER = "ω at the safety corner alone (a member for the hover), 1x steps"
+APART_HOVER = ("three policies trained apart: the safety corner's for a safety weight of at "
+               "least 0.95, the corner-drawn method for a coverage weight of at least 0.175, "
+               "the edge with a little coverage weight for the rest, 9M steps in all")
 NO_SCALE = "ω near the corners, 4x steps (ω as given: no objective scale, a diagnostic)"
 EDGE_NEAR = ("ω on the time-safety edge and up to 0.1 coverage weight (a diagnostic), "
              "relative importance, 4x steps")
@@ -519,7 +523,19 @@ class TradeOffProgressInTime(TradeOff):
     # corner to the surveys is not in the parameters but in the batch they share: the last
     # diagnostic drops the one statistic of the batch that weighs one objective against
     # another, the per-objective scale (objective_scale=batch), from the corner-drawn method.
-    # It flew home in 20.1 s and surveyed at no ω: half the slowdown is the scale's.
+    # It flew home in 20.1 s and surveyed at no ω: half the slowdown is the scale's. In the
+    # corner-drawn method's batches (its trained policy, 10 rollouts) the ω with a time weight
+    # of at least 0.8 hold 11% of the steps and 15% of the squared advantage, the
+    # coverage-first ones 41% and 55% (a survey lasts up to 200 steps, a flight home 35); in
+    # the fast edge diagnostic's, 17% and 39%. So the next method weighs each episode alike in
+    # the policy loss (loss_weighting=episode; 25% of the squared advantage at time first on
+    # the same batches), and the one after gives each largest weight's episodes their own
+    # objective scale and normalisation and an equal share of the loss
+    # (advantage_groups=largest_weight), as if each had a batch of its own. Neither flew home
+    # faster (3 seeds: 23.1 and 24.3 s), so the compositions (`composed`) fly policies trained
+    # apart as one: the edge network, which flies home fast, where the coverage weight is
+    # below 0.175, the corner-drawn network above (17.8 s at time first), and with a network
+    # trained at the safety corner alone for a safety weight of at least 0.95, the hover.
     methods = {"ω near the corners as relative importance, 4x steps, filter in training": [
                    *METHODS["ω near the corners"], "objective_scale=batch",
                    "total_timesteps=4000000", "shield=train"],
@@ -554,7 +570,9 @@ class TradeOffProgressInTime(TradeOff):
                           "loss_weighting=episode"],
                GROUPS: [*METHODS["ω near the corners"], "objective_scale=batch",
                         "total_timesteps=4000000", "weights_corners=0.25",
-                        "advantage_groups=largest_weight"]}
+                        "advantage_groups=largest_weight"],
+               HOVER: ["weights=conditioned", "weights_distribution=box", "weights_low=[0,1,0]",
+                       "weights_high=[0,1,0]"]}
     ablations = {**TradeOff.ablations,
                  "ω through FiLM (conditioning = film)": (
                      "ω near the corners as relative importance through FiLM, 4x steps",
@@ -575,9 +593,13 @@ class TradeOffProgressInTime(TradeOff):
                      EPISODES, CORNERS_DRAWN),
                  "each largest weight's episodes as a batch of their own "
                  "(advantage_groups = largest_weight)": (GROUPS, CORNERS_DRAWN),
-                 "the edge network below a coverage weight of 0.175": (APART, CORNERS_DRAWN)}
-    composed = {APART: ("edge-near-below-coverage-0.175", EDGE_NEAR, CORNERS_DRAWN, "coverage",
-                        0.175)}
+                 "the edge network below a coverage weight of 0.175": (APART, CORNERS_DRAWN),
+                 "the safety corner's network at a safety weight of at least 0.95": (
+                     APART_HOVER, APART)}
+    composed = {APART: ("edge-near-below-coverage-0.175", [CORNERS_DRAWN, EDGE_NEAR],
+                        [("coverage", 0.175)]),
+                APART_HOVER: ("hover-edge-near-corners-drawn", [HOVER, CORNERS_DRAWN, EDGE_NEAR],
+                              [("safety", 0.95), ("coverage", 0.175)])}
     quick_methods = QUICK_METHODS[1:]  # --quick: the code paths are the trade-off's own
     check = CHECK[:1]
     objectives = ["env.progress_in_time=true"]

@@ -99,7 +99,8 @@ def gate(network: NetworkConfig, components: tuple[str, ...]) -> Gate:
     """The experts' gate of `network` for an env of these reward components (expert_split
     names one of them; the config's checks refuse any other name)."""
     split = components.index(network.expert_split) if network.expert_split else -1
-    return Gate(network.expert_temperature, split, network.expert_split_at)
+    regions = tuple((components.index(name), least) for name, least in network.regions())
+    return Gate(network.expert_temperature, split, network.expert_split_at, regions)
 
 
 def actor_spec(network: NetworkConfig, obs_size: int, action_size: int, num_weights: int = 0,
@@ -113,7 +114,7 @@ def actor_spec(network: NetworkConfig, obs_size: int, action_size: int, num_weig
                      num_weights=num_weights, frames=network.frames,
                      conditioning=network.conditioning, head=head,
                      expert_temperature=g.temperature, expert_split=g.split,
-                     expert_split_at=g.split_at)
+                     expert_split_at=g.split_at, expert_regions=g.regions)
 
 
 def action_head(env, env_params) -> str:
@@ -134,7 +135,7 @@ def make_agent(network: NetworkConfig, num_agents: int, action_size: int, obs_si
     common = dict(fc_size=network.fc_size, rnn_size=network.rnn_size,
                   activation=network.activation, num_weights=num_weights,
                   conditioning=network.conditioning, gate=gate(network, components))
-    experts = num_experts(network.conditioning, num_weights, common["gate"].split)
+    experts = num_experts(network.conditioning, num_weights, common["gate"])
     return Agent(
         actor=Actor(action_size=action_size, cell=actor_cell,
                     init_log_std=network.init_log_std, head=head, **common),

@@ -9,7 +9,12 @@ hold side by side (a survey, a straight flight home) are learnt by different par
 - one expert per objective, gate softmax(ω / expert_temperature): near a corner of the
   simplex that corner's expert flies alone, between the corners they blend;
 - with expert_split = r >= 0, two experts split at ω_r = expert_split_at: the gate is
-  (1 - s, s), s = sigmoid((ω_r - expert_split_at) / expert_temperature).
+  (1 - s, s), s = sigmoid((ω_r - expert_split_at) / expert_temperature);
+- with regions ((r_0, w_0), ..., (r_{K-2}, w_{K-2})), K experts: expert k flies the ω whose
+  component r_k weighs at least w_k, the first region that holds, the last expert the rest;
+  softly, expert k's share is s_k Π_{j<k} (1 - s_j), s_k = sigmoid((ω_{r_k} - w_k) /
+  expert_temperature) (`jaxuav.policy.compose` makes such a mixture of policies trained
+  apart).
 """
 
 from __future__ import annotations
@@ -90,26 +95,37 @@ class Torso(nn.Module):
         return x, hidden
 
 
-def num_experts(conditioning: str, num_weights: int, split: int = -1) -> int:
+def num_experts(conditioning: str, num_weights: int, gate: "Gate") -> int:
     """Networks in one actor or critic under conditioning "experts" (num_weights > 0): one
-    per objective, or 2 with a split (split >= 0); else 1. Each hidden array holds every
-    expert's state side by side."""
+    per objective, 2 with a split, one per region and one more with regions; else 1. Each
+    hidden array holds every expert's state side by side."""
     if conditioning != "experts" or num_weights == 0:
         return 1
-    return 2 if split >= 0 else num_weights
+    if gate.regions:
+        return len(gate.regions) + 1
+    return 2 if gate.split >= 0 else num_weights
 
 
 @dataclass(frozen=True)
 class Gate:
-    """The experts' fixed gate (module docstring): split < 0, softmax(ω / temperature);
-    split = r >= 0, (1 - s, s) with s = sigmoid((ω_r - split_at) / temperature)."""
+    """The experts' fixed gate (module docstring): regions, if any; else split < 0,
+    softmax(ω / temperature); split = r >= 0, (1 - s, s) with s = sigmoid((ω_r - split_at) /
+    temperature)."""
 
     temperature: float = 0.1
     split: int = -1
     split_at: float = 0.1
+    regions: tuple[tuple[int, float], ...] = ()  # ((component, least weight), ...)
 
     def __call__(self, weights: jax.Array) -> jax.Array:
         """ω (..., W) -> the experts' shares (..., K), summing to 1."""
+        if self.regions:
+            rest, shares = jnp.ones(weights.shape[:-1], weights.dtype), []
+            for r, least in self.regions:
+                s = jax.nn.sigmoid((weights[..., r] - least) / self.temperature)
+                shares.append(rest * s)
+                rest = rest * (1.0 - s)
+            return jnp.stack([*shares, rest], axis=-1)
         if self.split < 0:
             return jax.nn.softmax(weights / self.temperature, axis=-1)
         s = jax.nn.sigmoid((weights[..., self.split] - self.split_at) / self.temperature)
@@ -121,7 +137,7 @@ def _mixture(fields: dict, gate: Gate, hidden: Hidden, x: jax.Array, resets: jax
     "Experts"), run on the same inputs x (T, B, D + W), ω the last W = num_weights entries.
     hidden: each array (B, K H), expert k's state in columns [k H, (k + 1) H).
     -> (outputs (K, T, B, ...) as the module returns them, the gate's (T, B, K), hidden)."""
-    count = num_experts("experts", fields["num_weights"], gate.split)
+    count = num_experts("experts", fields["num_weights"], gate)
     stack = nn.vmap(_Expert, variable_axes={"params": 0}, split_rngs={"params": True},
                     in_axes=(0, None, None), out_axes=0, axis_size=count)
     split = tuple(h.reshape(h.shape[0], count, -1).swapaxes(0, 1) for h in hidden)
@@ -182,7 +198,7 @@ class Actor(nn.Module):
 
     @nn.compact
     def __call__(self, hidden: Hidden, obs: jax.Array, resets: jax.Array):
-        if num_experts(self.conditioning, self.num_weights, self.gate.split) > 1:
+        if num_experts(self.conditioning, self.num_weights, self.gate) > 1:
             (outs, log_stds), gate, hidden = _mixture(
                 dict(fc_size=self.fc_size, rnn_size=self.rnn_size, cell=self.cell,
                      activation=self.activation, num_weights=self.num_weights, head=self.head,
@@ -229,7 +245,7 @@ class Critic(nn.Module):
 
     @nn.compact
     def __call__(self, hidden: Hidden, x: jax.Array, resets: jax.Array):
-        if num_experts(self.conditioning, self.num_weights, self.gate.split) > 1:
+        if num_experts(self.conditioning, self.num_weights, self.gate) > 1:
             values, gate, hidden = _mixture(
                 dict(fc_size=self.fc_size, rnn_size=self.rnn_size, cell=self.cell,
                      activation=self.activation, num_weights=self.num_weights,

@@ -31,6 +31,8 @@ class ActorSpec:
     expert_temperature: float = 0.1  # the experts' gate (`actor_critic.Gate`)
     expert_split: int = -1  # -1: an expert per objective; r: two, split at ω_r = expert_split_at
     expert_split_at: float = 0.1
+    expert_regions: tuple[tuple[int, float], ...] = ()  # ((component, least weight), ...):
+    #   expert k flies the ω where the first region that holds is k's, the last the rest
 
     def build(self) -> Actor:
         return Actor(action_size=self.action_size, fc_size=self.fc_size,
@@ -41,13 +43,14 @@ class ActorSpec:
 
     @property
     def gate(self) -> Gate:
-        return Gate(self.expert_temperature, self.expert_split, self.expert_split_at)
+        return Gate(self.expert_temperature, self.expert_split, self.expert_split_at,
+                    self.expert_regions)
 
     def initial_hidden(self, rows: int) -> tuple:
         """The hidden state at an episode start, one row per agent."""
         return initial_hidden(self.cell, rows, hidden_width(
             self.cell, self.rnn_size, self.frames, self.obs_size + self.num_weights,
-            num_experts(self.conditioning, self.num_weights, self.expert_split)))
+            num_experts(self.conditioning, self.num_weights, self.gate)))
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -58,4 +61,7 @@ class ActorSpec:
         unknown = sorted(set(values) - names)
         if unknown:
             raise ValueError(f"actor spec: unknown fields {unknown}")
+        if "expert_regions" in values:  # JSON gives lists; the spec is hashable
+            values = {**values, "expert_regions": tuple(
+                (int(r), float(w)) for r, w in values["expert_regions"])}
         return cls(**values)

@@ -280,9 +280,16 @@ def _coverage_split_gate(w):
     return jnp.array([1 - s, s])
 
 
+def _regions_gate(w):
+    s_safety = jax.nn.sigmoid((w[1] - 0.5) / 0.2)
+    s_coverage = jax.nn.sigmoid((w[2] - 0.3) / 0.2)
+    return jnp.array([s_safety, (1 - s_safety) * s_coverage, (1 - s_safety) * (1 - s_coverage)])
+
+
 @pytest.mark.parametrize("overrides,gate_of,count", [
     ((), _softmax_gate, 3),  # an expert per objective
-    (("expert_split=coverage", "expert_split_at=0.3"), _coverage_split_gate, 2)])
+    (("expert_split=coverage", "expert_split_at=0.3"), _coverage_split_gate, 2),
+    (("expert_regions=safety=0.5,coverage=0.3",), _regions_gate, 3)])
 def test_experts_are_whole_networks_mixed_by_the_gate_with_their_own_state(
         tmp_path, overrides, gate_of, count):
     """conditioning=experts: the actor's mean and log std, and the critic's values, are the
@@ -348,6 +355,14 @@ def test_experts_are_whole_networks_mixed_by_the_gate_with_their_own_state(
         smoke("weights=conditioned", "conditioning=experts", "expert_split=speed")
     with pytest.raises(ConfigError, match="expert_split: splits the experts of conditioning"):
         smoke("weights=conditioned", "expert_split=coverage")
+    with pytest.raises(ConfigError, match="expert_regions: 'speed' not a reward component"):
+        smoke("weights=conditioned", "conditioning=experts", "expert_regions=speed=0.5")
+    with pytest.raises(ConfigError, match="expert_regions: 'safety' is not component=weight"):
+        smoke("weights=conditioned", "conditioning=experts", "expert_regions=safety")
+    with pytest.raises(ConfigError, match=r"expert_regions: each region's least weight .* \(0, 1\)"):
+        smoke("weights=conditioned", "conditioning=experts", "expert_regions=safety=1.5")
+    with pytest.raises(ConfigError, match="expert_regions: regions of the experts of "):
+        smoke("weights=conditioned", "expert_regions=safety=0.5")
 
 
 # ------------------------------------------------------------------ conditioned training
