@@ -10,7 +10,10 @@ with shielded=True: one more jitted call per decision). The same actor exported
 installed) is timed for one UAV's decision, mean action, without and with the filter, from
 numpy inputs to numpy outputs (as an onboard program calls it).
 
-    python benchmarks/policy_latency.py [--calls 2000] [--group 4]
+    python benchmarks/policy_latency.py [--calls 2000] [--group 4] [--policy PATH]
+
+`--policy` times a saved policy instead (a run directory or policy file, e.g. an experiment
+cell's, a composition of policies trained apart included), flown at its run's ω.
 """
 
 from __future__ import annotations
@@ -67,19 +70,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--calls", type=int, default=2000)
     ap.add_argument("--group", type=int, default=4, help="UAVs in the whole-group case")
+    ap.add_argument("--policy", help="a saved policy to time instead of a fresh default actor")
     ap.add_argument("--out", default=default_out(__file__, "policy_latency.json"))
     args = ap.parse_args()
-    config = load()
-    env = make_env(config)
-    obs_size = env.obs_size
-    agent = make_agent(config.network, env.num_agents, env.action_size, obs_size,
-                       env.global_state_size)
-    h = agent.init_hidden(1)[0]
-    actor_params = agent.actor.init(jax.random.key(0), tuple(x[:1] for x in h),
-                                    jnp.zeros((1, 1, obs_size)), jnp.zeros((1, 1), bool))
-    policy = Policy(config, make_algorithm(config).actor_spec(), actor_params)
+    policy = fresh_policy() if args.policy is None else Policy.open(args.policy)
+    config, obs_size = policy.config, policy.spec.obs_size
     print(f"actor: rnn={config.rnn} cell={config.cell} fc_size={config.fc_size} "
-          f"rnn_size={config.rnn_size}, obs_size={obs_size}; {args.calls} calls each")
+          f"rnn_size={config.rnn_size}, conditioning={policy.spec.conditioning}, "
+          f"obs_size={obs_size}; {args.calls} calls each")
     print(f"{'UAVs':>4} {'action':>8} {'filter':>6} {'first call s':>12} {'median us':>10} "
           f"{'p99 us':>9}")
     rows = []
@@ -102,10 +100,24 @@ def main() -> None:
                 exported.append(r)
                 print(f"{fmt:>6} {'on' if shielded else 'off':>6} {r['median_us']:>10.0f} "
                       f"{r['p99_us']:>9.0f}", flush=True)
-    write_results(args.out, {"config": {"rnn": config.rnn, "cell": config.cell,
+    write_results(args.out, {"policy": args.policy,
+                             "config": {"rnn": config.rnn, "cell": config.cell,
                                         "fc_size": config.fc_size, "rnn_size": config.rnn_size,
+                                        "conditioning": policy.spec.conditioning,
                                         "obs_size": obs_size}, "results": rows,
                              "exported": exported})
+
+
+def fresh_policy() -> Policy:
+    """The default config's actor with freshly drawn parameters."""
+    config = load()
+    env = make_env(config)
+    agent = make_agent(config.network, env.num_agents, env.action_size, env.obs_size,
+                       env.global_state_size)
+    h = agent.init_hidden(1)[0]
+    actor_params = agent.actor.init(jax.random.key(0), tuple(x[:1] for x in h),
+                                    jnp.zeros((1, 1, env.obs_size)), jnp.zeros((1, 1), bool))
+    return Policy(config, make_algorithm(config).actor_spec(), actor_params)
 
 
 if __name__ == "__main__":

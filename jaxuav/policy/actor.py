@@ -85,12 +85,9 @@ class Policy:
         scaled to sum to 1 (with a printed notice when scaled); None gives the run's
         env.reward_weights scaled to sum to 1. Fixed: the trained env.reward_weights, and any
         other ω is refused."""
-        params = self.config.env_params()
-        if not hasattr(params, "reward_weights"):  # an env whose reward is not weighted
-            return jnp.ones(self.num_rewards, jnp.float32)
-        trained = np.asarray(params.reward_weights, np.float32)
-        if values is None:
-            return jnp.asarray(trained / trained.sum() if self.conditioned else trained)
+        trained = self._trained_weights
+        if values is None or trained is None:
+            return self._default_weights
         if isinstance(values, jax.Array) and self.conditioned:
             return values  # already checked (e.g. from a weight grid): keep it traced
         w, notice = check_weights(values, self.num_rewards)
@@ -104,6 +101,24 @@ class Policy:
         if notice:
             print(f"notice: {notice}")
         return jnp.asarray(w)
+
+    @functools.cached_property
+    def _trained_weights(self) -> np.ndarray | None:
+        """The run's env.reward_weights (R,), None for an env whose reward is not weighted;
+        read once, since building the env's params costs more than a decision (a
+        conditioned `act` without weights paid it on every call)."""
+        params = self.config.env_params()
+        if not hasattr(params, "reward_weights"):
+            return None
+        return np.asarray(params.reward_weights, np.float32)
+
+    @functools.cached_property
+    def _default_weights(self) -> jax.Array:
+        """`weights()` without values."""
+        trained = self._trained_weights
+        if trained is None:
+            return jnp.ones(self.num_rewards, jnp.float32)
+        return jnp.asarray(trained / trained.sum() if self.conditioned else trained)
 
     @classmethod
     def load(cls, run_dir: str | Path, seed_index: int = 0, step: int | None = None
@@ -153,9 +168,9 @@ class Policy:
             ) -> tuple[jax.Array, tuple]:
         """obs (N, O) as the env gives it, starts (N,) bool (their hidden state is reset
         first) -> (action (N, A) in [-1, 1], new hidden). deterministic: the Gaussian's mean
-        (a categorical actor's: its most likely choice, one-hot); else pass a key. weights: the ω (R,) to fly for (see `weights`). shielded: pass the
-        action through the env's safety filter (default: where one fits the env, unless the
-        run's shield is "off")."""
+        (a categorical actor's: its most likely choice, one-hot); else pass a key. weights:
+        the ω (R,) to fly for (see `weights`). shielded: pass the action through the env's
+        safety filter (default: where one fits the env, unless the run's shield is "off")."""
         if not deterministic and key is None:
             raise ValueError("Policy.act: deterministic=False samples, so it needs a key")
         if obs.shape[-1] != self.spec.obs_size:
