@@ -98,8 +98,8 @@ class TradeOff(Experiment):
                          for s in seeds] for w, v in which}
 
     def method_groups(self, ctx: Context) -> dict[str, list]:
-        """{method: its policy's cells per seed}: training cells, then the compositions of two
-        methods' policies of the same seed (`composed`)."""
+        """{method: its policy's cells per seed}: training cells, then the compositions of
+        other methods' policies of the same seed (`composed`)."""
         groups = {m: [self.train(ctx, o, s) for s in range(ctx.num_seeds(MIN_SEEDS))]
                   for m, o in self.methods.items() if not ctx.quick or m in self.quick_methods}
         for m, (tag, members, where) in self.composed.items():
